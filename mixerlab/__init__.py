@@ -1,0 +1,10 @@
+"""MixerLab: a discrete element laboratory for granular mixing in stirred, high-shear mixers."""
+from .config import Config, ConfigError
+from .frame import Frame
+from .scene import Blade, Disc, Material, Scene, Shell
+from .simulator import SimulationError, Simulator
+
+__version__ = "0.1.0"
+
+__all__ = ["Blade", "Config", "ConfigError", "Disc", "Frame", "Material", "Scene", "Shell",
+           "SimulationError", "Simulator", "__version__"]

@@ -1,0 +1,68 @@
+"""Atomic checkpoints: named numpy arrays plus JSON metadata in one HDF5 file."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+FORMAT = "mixerlab-checkpoint"
+FORMAT_VERSION = 1
+
+
+def save_checkpoint(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> None:
+    """Write arrays and meta to path atomically.
+
+    The data goes to a temporary file in the same directory, is fsynced, then os.replace()d onto
+    path, so a crash leaves either the previous checkpoint or the new one, never a torn file.
+    meta must be JSON-serialisable (step, time [s], impeller angle [rad], rng state, fingerprint ...).
+    """
+    path = Path(path)
+    meta_json = json.dumps(meta)
+    bad = [name for name in arrays if not name or "/" in name]
+    if bad:
+        raise ValueError(f"array names must be non-empty and without '/': {bad}")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["mixerlab_format"] = FORMAT
+            f.attrs["mixerlab_format_version"] = FORMAT_VERSION
+            f.attrs["meta_json"] = meta_json
+            group = f.create_group("arrays")
+            for name, array in arrays.items():
+                group.create_dataset(name, data=np.asarray(array))
+        _fsync(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync(path.parent)  # make the rename itself durable
+
+
+def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """Read (arrays, meta) written by save_checkpoint; ValueError if path is not a MixerLab checkpoint."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    if not h5py.is_hdf5(path):
+        raise ValueError(f"{path} is not a MixerLab checkpoint (not an HDF5 file)")
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("mixerlab_format") != FORMAT:
+            raise ValueError(f"{path} is not a MixerLab checkpoint (no '{FORMAT}' marker)")
+        if f.attrs["mixerlab_format_version"] > FORMAT_VERSION:
+            raise ValueError(f"{path} has checkpoint format version {f.attrs['mixerlab_format_version']}, "
+                             f"newer than this MixerLab's {FORMAT_VERSION}")
+        arrays = {name: ds[...] for name, ds in f["arrays"].items()}
+        return arrays, json.loads(f.attrs["meta_json"])
+
+
+def _fsync(path: str | os.PathLike) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

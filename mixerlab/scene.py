@@ -1,0 +1,234 @@
+"""Scene: what is simulated, as numpy arrays and boundary specs (no Taichi here).
+
+A Scene is built from explicit arrays with any subset of boundaries (so single collisions need no
+mixer), or from a Config by filling the shell (`Scene.from_config`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import MAX_DT_FRACTION, Config, ConfigError, MaterialConfig
+
+
+@dataclass(frozen=True)
+class Material:
+    """Contact law of one pair kind.
+
+    k_n [N/m]; restitution e in (0, 1]; friction mu; k_t_ratio = k_t/k_n; damping_t_ratio = zeta_t/zeta_n.
+    """
+
+    k_n: float = 1000.0
+    restitution: float = 0.9
+    friction: float = 0.4
+    k_t_ratio: float = 2.0 / 7.0
+    damping_t_ratio: float = 1.0
+
+    @classmethod
+    def from_config(cls, m: MaterialConfig) -> "Material":
+        return cls(m.stiffness_n_N_m, m.restitution, m.friction, m.stiffness_t_ratio, m.damping_t_ratio)
+
+    @property
+    def zeta(self) -> float:
+        """Normal damping ratio zeta = -ln e / sqrt(pi^2 + ln^2 e)."""
+        ln_e = math.log(self.restitution)
+        return -ln_e / math.sqrt(math.pi**2 + ln_e**2)
+
+    def collision_time(self, m_eff: float) -> float:
+        """Duration t_c = pi / sqrt(k/m - (c/2m)^2) [s] of a normal impact with effective mass m_eff [kg]."""
+        c = 2.0 * self.zeta * math.sqrt(m_eff * self.k_n)
+        return math.pi / math.sqrt(self.k_n / m_eff - (c / (2.0 * m_eff)) ** 2)
+
+
+@dataclass(frozen=True)
+class Shell:
+    """Cylindrical shell about the z axis: radius and height [m]; `lid` closes it at z = height."""
+
+    radius: float
+    height: float
+    lid: bool = False
+
+
+@dataclass(frozen=True)
+class Blade:
+    """Blade impeller: `arms` rectangular plates through the axis, evenly spaced.
+
+    An even number of arms is arms/2 plates spanning the diameter; an odd number is that many
+    half-plates from the axis. tip_radius, height, thickness, floor_clearance in m.
+    """
+
+    arms: int = 2
+    tip_radius: float = 0.068
+    height: float = 0.020
+    thickness: float = 0.005
+    floor_clearance: float = 0.0
+
+    @property
+    def plates(self) -> int:
+        return self.arms // 2 if self.arms % 2 == 0 else self.arms
+
+    @property
+    def full_plates(self) -> bool:
+        """True when each plate spans the whole diameter."""
+        return self.arms % 2 == 0
+
+
+@dataclass(frozen=True)
+class Disc:
+    """Disc impeller: the floor region r < radius [m] turns with the impeller."""
+
+    radius: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Particles (positions [m], velocities [m/s], angular velocities [rad/s], radii [m],
+    densities [kg/m^3], labels) plus boundaries, materials, gravity [m/s^2] and time step.
+
+    Boundaries: `floor` (plane z = 0), `shell`, `impeller` (Blade, Disc or None). `rpm` and
+    `direction` set the impeller's turning rate about +z. `dt` [s] overrides `dt_fraction` of t_c.
+    `domain_lo`/`domain_hi` [m] bound the neighbour grid; a particle leaving it stops the run.
+    """
+
+    x: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    radius: np.ndarray
+    density: np.ndarray
+    labels: np.ndarray
+    floor: bool = True
+    shell: Shell | None = None
+    impeller: Blade | Disc | None = None
+    rpm: float = 0.0
+    direction: int = 1
+    particle_particle: Material = Material()
+    particle_wall: Material = Material()
+    gravity: tuple = (0.0, 0.0, -9.81)
+    dt_fraction: float = 0.05
+    dt: float | None = None
+    domain_lo: tuple | None = None
+    domain_hi: tuple | None = None
+    skin: float = 0.0003
+    max_neighbours: int = 0
+    reorder_every: int = 25
+
+    @classmethod
+    def from_arrays(cls, positions, velocities=None, angular_velocities=None, radii=0.00075,
+                    densities=2500.0, labels=None, **options) -> "Scene":
+        """A scene from explicit arrays; scalars broadcast. Options are the other fields."""
+        x = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        n = x.shape[0]
+
+        def per_particle(value, shape, dtype):
+            arr = np.broadcast_to(np.asarray(value, dtype=dtype), shape).copy()
+            return arr
+
+        scene = cls(
+            x=x.copy(),
+            v=per_particle(0.0 if velocities is None else velocities, (n, 3), np.float64),
+            omega=per_particle(0.0 if angular_velocities is None else angular_velocities, (n, 3), np.float64),
+            radius=per_particle(radii, (n,), np.float64),
+            density=per_particle(densities, (n,), np.float64),
+            labels=per_particle(-1 if labels is None else labels, (n,), np.int32),
+            **options,
+        )
+        scene.check()
+        return scene
+
+    @classmethod
+    def from_config(cls, config: Config, rng: np.random.Generator | None = None) -> "Scene":
+        """The mixer of `config`, filled with loose non-overlapping particles (see mixerlab.fill)."""
+        from .fill import fill_shell
+
+        rng = rng or np.random.default_rng(config.seed)
+        x, radius = fill_shell(config, rng)
+        imp = config.impeller
+        shell = Shell(config.shell.radius_m, config.shell.height_m)
+        impeller = None
+        if imp.type == "blade":
+            impeller = Blade(imp.blade_arms, imp.blade_tip_radius(shell.radius), imp.blade_height_m,
+                             imp.blade_thickness_m, imp.blade_floor_clearance_m)
+        elif imp.type == "disc":
+            impeller = Disc(imp.disc_radius(shell.radius))
+        num = config.numerics
+        return cls.from_arrays(
+            x, radii=radius, densities=config.particles.density_kg_m3, floor=True, shell=shell,
+            impeller=impeller, rpm=imp.rpm, direction=imp.direction,
+            particle_particle=Material.from_config(config.material.particle_particle),
+            particle_wall=Material.from_config(config.material.particle_wall),
+            gravity=(0.0, 0.0, -config.gravity_m_s2), dt_fraction=num.dt_fraction,
+            skin=num.skin_m, max_neighbours=num.max_neighbours, reorder_every=num.reorder_every,
+        )
+
+    @property
+    def n(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def mass(self) -> np.ndarray:
+        """Particle masses [kg]."""
+        return self.density * (4.0 / 3.0) * math.pi * self.radius**3
+
+    def collision_time(self) -> float:
+        """Smallest collision time t_c [s] over the pair kinds present (lightest particles)."""
+        m_min = float(self.mass.min())
+        t_c = self.particle_particle.collision_time(0.5 * m_min) if self.n > 1 else math.inf
+        if self.floor or self.shell is not None or self.impeller is not None:
+            t_c = min(t_c, self.particle_wall.collision_time(m_min))
+        return t_c
+
+    def time_step(self) -> float:
+        """dt [s]: `dt` if given, else dt_fraction * t_c. Refused above t_c / 8."""
+        t_c = self.collision_time()
+        dt = self.dt if self.dt is not None else self.dt_fraction * t_c
+        if not (dt > 0 and dt <= MAX_DT_FRACTION * t_c * (1 + 1e-9)):
+            raise ConfigError(
+                f"'dt' = {dt:.4g} s: must be in (0, t_c/8 = {MAX_DT_FRACTION * t_c:.4g} s]; "
+                f"the collision time of the smallest pair is t_c = {t_c:.4g} s")
+        return dt
+
+    @property
+    def friction(self) -> bool:
+        """True when any contact has friction (the scene then keeps tangential history)."""
+        walls = self.floor or self.shell is not None or self.impeller is not None
+        return self.particle_particle.friction > 0 or (walls and self.particle_wall.friction > 0)
+
+    def domain(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds [m] of the neighbour grid: given, else the shell, else the particles' box padded."""
+        r_max = float(self.radius.max())
+        if self.domain_lo is not None and self.domain_hi is not None:
+            return np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
+        if self.shell is not None:
+            R, H = self.shell.radius, self.shell.height
+            return np.array([-R - r_max, -R - r_max, -r_max]), np.array([R + r_max, R + r_max, H])
+        lo, hi = self.x.min(axis=0), self.x.max(axis=0)
+        pad = 0.5 * (hi - lo).max() + 20 * r_max
+        lo, hi = lo - pad, hi + pad
+        if self.floor:
+            lo[2] = -r_max
+        return lo, hi
+
+    def check(self) -> None:
+        """Refuse arrays that cannot be simulated (shapes, non-finite values, sizes)."""
+        n = self.n
+        for name, arr, shape in (("v", self.v, (n, 3)), ("omega", self.omega, (n, 3)),
+                                 ("radius", self.radius, (n,)), ("density", self.density, (n,)),
+                                 ("labels", self.labels, (n,))):
+            if arr.shape != shape:
+                raise ConfigError(f"scene: '{name}' has shape {arr.shape}, expected {shape}")
+        if n == 0:
+            raise ConfigError("scene: 'positions' is empty: at least one particle is needed")
+        for name, arr in (("positions", self.x), ("v", self.v), ("omega", self.omega)):
+            if not np.isfinite(arr).all():
+                raise ConfigError(f"scene: '{name}' holds non-finite values")
+        if not (self.radius > 0).all() or not (self.density > 0).all():
+            raise ConfigError("scene: 'radius' and 'density' must be > 0 for every particle")
+        if self.direction not in (1, -1):
+            raise ConfigError(f"scene: 'direction' = {self.direction!r}: allowed 1, -1")
+
+    def replace(self, **changes) -> "Scene":
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,393 @@
+"""Simulator: builds Model, State and Control fields from a Scene and steps them with the kernels.
+
+    sim = Simulator(scene_or_config)
+    sim.step(1000); frame = sim.frame(); sim.set_rpm(60); sim.diagnostics()
+
+Model is fixed at build (radii, masses, grid, walls); State changes every step (x, v, omega,
+neighbour lists, contact history); Control holds what a slider moves (rpm, impeller angle).
+Only the thread that built a Simulator may call it (Taichi is single-threaded).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from . import runtime
+from .config import Config
+from .frame import Frame
+from .kernels import contacts, integrate, neighbours, walls
+from .kernels import status as st
+from .scene import Blade, Disc, Scene
+from .units import rpm_to_rad_s
+
+PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
+
+
+class SimulationError(RuntimeError):
+    """The run cannot go on; the message says what tripped, where, when, and what to try."""
+
+
+def neighbour_slots(radius: np.ndarray, skin: float) -> int:
+    """Slots per particle that hold every neighbour of the largest sphere among the smallest ones.
+
+    Neighbours (radius r_min) of a sphere of radius r_max lie within r_max + 2 r_min + skin of its
+    centre; at most the packing limit of that shell's volume can be filled by them.
+    """
+    r0, r1 = float(radius.min()), float(radius.max())
+    shell = (r1 + 2 * r0 + skin) ** 3 - r1**3
+    return max(8, math.ceil(PACKING_LIMIT * shell / r0**3))
+
+
+def _field(fb: ti.FieldsBuilder, dtype, shape, vector: int = 0):
+    f = ti.Vector.field(vector, dtype) if vector else ti.field(dtype)
+    axes = {1: ti.i, 2: ti.ij, 3: ti.ijk}[len(shape)]
+    fb.dense(axes, shape).place(f)
+    return f
+
+
+class Model:
+    """Fixed at build. radius (N,) [m]; mass, inv_mass (N,) [kg, 1/kg]; inv_inertia (N,) [1/(kg m^2)],
+    I = 2/5 m r^2; grid_lo (3,) [m], grid_inv [1/m], grid_dims (3,) of the cell list;
+    domain_lo/hi [m] the box a particle must stay in."""
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp):
+        self.radius = _field(fb, fp, (n,))
+        self.mass = _field(fb, fp, (n,))
+        self.inv_mass = _field(fb, fp, (n,))
+        self.inv_inertia = _field(fb, fp, (n,))
+        self.grid_lo = _field(fb, fp, (3,))
+        self.grid_inv = ti.field(fp, shape=())
+        self.grid_dims = _field(fb, ti.i32, (3,))
+        self.domain_lo = ti.Vector.field(3, fp, shape=())
+        self.domain_hi = ti.Vector.field(3, fp, shape=())
+
+
+class State:
+    """Changes every step. x, v, omega, force, torque (N, 3) [m, m/s, rad/s, N, N m];
+    x_ref (N, 3) positions at the last rebuild; neighbour lists nbr (2, N, K), nbr_n (2, N) and their
+    tangential springs xi (2, N, K, 3) [m] (double-buffered); xi_wall (N, W, 3) [m] per wall slot;
+    cell list arrays; status (STATUS_SIZE,) int32; max_overlap (0-d) overlap / contact diameter."""
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, slots: int, wall_slots: int, cells: int, friction: bool, fp):
+        for name in ("x", "v", "omega", "force", "torque", "x_ref"):
+            setattr(self, name, _field(fb, fp, (n,), 3))
+        self.nbr = _field(fb, ti.i32, (2, n, slots))
+        self.nbr_n = _field(fb, ti.i32, (2, n))
+        history = (2, n, slots) if friction else (2, 1, 1)
+        self.xi = _field(fb, fp, history, 3)
+        self.xi_wall = _field(fb, fp, (n, wall_slots) if friction else (1, 1), 3)
+        self.particle_cell = _field(fb, ti.i32, (n,))
+        self.cell_particles = _field(fb, ti.i32, (n,))
+        self.cell_count = _field(fb, ti.i32, (cells,))
+        self.cell_fill = _field(fb, ti.i32, (cells,))
+        self.cell_start = _field(fb, ti.i32, (cells + 1,))
+        self.status = _field(fb, ti.i32, (st.STATUS_SIZE,))
+        self.max_overlap = ti.field(fp, shape=())
+        self.slots = slots
+
+
+@dataclass
+class Control:
+    """What a slider moves: impeller speed [rev/min], direction (+1 anticlockwise), angle [rad]."""
+
+    rpm: float = 0.0
+    direction: int = 1
+    angle: float = 0.0
+
+    @property
+    def spin(self) -> float:
+        """Signed impeller angular velocity [rad/s]."""
+        return self.direction * rpm_to_rad_s(self.rpm)
+
+
+class Simulator:
+    """Steps a Scene (or the filled mixer of a Config) on Taichi. See the module docstring."""
+
+    def __init__(self, scene_or_config: Scene | Config, *, arch: str | None = None,
+                 precision: str | None = None, threads: int | None = None):
+        if isinstance(scene_or_config, Config):
+            num = scene_or_config.numerics
+            arch, precision = arch or num.arch, precision or num.precision
+            threads = num.threads if threads is None else threads
+            scene = Scene.from_config(scene_or_config)
+        else:
+            scene = scene_or_config
+        scene.check()
+        self.scene = scene
+        self.precision = precision or "float32"
+        self.arch = arch or "cpu"
+        self.dt = scene.time_step()
+        self.t_c = scene.collision_time()
+        self._generation = runtime.init(self.arch, self.precision, threads or 0)
+        self.fp = ti.f64 if self.precision == "float64" else ti.f32
+        self.friction = scene.friction
+        self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
+        self.control = Control(scene.rpm, scene.direction, 0.0)
+        self.t = 0.0
+        self.steps = 0
+        self.labels = scene.labels.copy()
+        self._ids = np.arange(scene.n)  # slot k holds the particle scene index ids[k]
+        self._rebuilds = 0
+        self._wall_seconds = 0.0
+        self._wall_steps = 0
+        self._grid(scene)
+        self._walls = self._wall_geometry()
+        self._allocate(scene.max_neighbours or neighbour_slots(scene.radius, scene.skin))
+        self._load_model(scene)
+        self._load_state(scene.x, scene.v, scene.omega)
+        self._reorder()
+        self._rebuild()
+
+    # ----- build ---------------------------------------------------------------------------
+    def _grid(self, scene: Scene) -> None:
+        lo, hi = scene.domain()
+        self.domain = (lo, hi)
+        self.cell = 2.0 * float(scene.radius.max()) + scene.skin
+        self.dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(int), 1)
+        if int(np.prod(self.dims)) > 50_000_000:
+            raise SimulationError(f"neighbour grid of {self.dims.tolist()} cells is too large: give the scene a smaller domain")
+
+    def _allocate(self, slots: int) -> None:
+        n = self.scene.n
+        fb = ti.FieldsBuilder()
+        self.model = Model(fb, n, self.fp)
+        self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
+        self._tree = fb.finalize()
+
+    def _load_model(self, scene: Scene) -> None:
+        ids = self._ids
+        m, r = scene.mass[ids], scene.radius[ids]
+        md = self.model
+        md.radius.from_numpy(r.astype(self._np_fp))
+        md.mass.from_numpy(m.astype(self._np_fp))
+        md.inv_mass.from_numpy((1.0 / m).astype(self._np_fp))
+        md.inv_inertia.from_numpy((1.0 / (0.4 * m * r * r)).astype(self._np_fp))
+        md.grid_lo.from_numpy(self.domain[0].astype(self._np_fp))
+        md.grid_inv[None] = 1.0 / self.cell
+        md.grid_dims.from_numpy(self.dims.astype(np.int32))
+        md.domain_lo[None] = self.domain[0].tolist()
+        md.domain_hi[None] = self.domain[1].tolist()
+
+    def _load_state(self, x, v, omega) -> None:
+        ids = self._ids
+        s = self.state
+        s.x.from_numpy(x[ids].astype(self._np_fp))
+        s.v.from_numpy(v[ids].astype(self._np_fp))
+        s.omega.from_numpy(omega[ids].astype(self._np_fp))
+        s.status.fill(0)
+        s.status[st.PARTICLE] = st.NO_PARTICLE
+
+    @property
+    def _np_fp(self):
+        return np.float64 if self.precision == "float64" else np.float32
+
+    # ----- neighbour lists ----------------------------------------------------------------
+    @property
+    def _cur(self) -> int:
+        return self._rebuilds % 2
+
+    def _rebuild(self) -> None:
+        """Bin particles and build fresh Verlet lists, carrying contact history over."""
+        if self.scene.reorder_every and self._rebuilds and self._rebuilds % self.scene.reorder_every == 0:
+            self._reorder()
+        self._rebuilds += 1
+        md, s = self.model, self.state
+        neighbours.bin_particles(s.x, md.grid_lo, md.grid_inv, md.grid_dims, s.particle_cell,
+                                 s.cell_count, s.cell_start, s.cell_fill, s.cell_particles)
+        s.status[st.NEIGHBOURS_NEEDED] = 0
+        neighbours.build_lists(s.x, md.radius, md.grid_lo, md.grid_inv, md.grid_dims, s.cell_start,
+                               s.cell_particles, s.nbr, s.nbr_n, s.xi, s.x_ref, s.status, self._cur,
+                               self.scene.skin, self.friction)
+        status = s.status.to_numpy()
+        if status[st.ERROR] & st.NEIGHBOUR_OVERFLOW:
+            self._grow(int(status[st.NEIGHBOURS_NEEDED]))
+
+    def _grow(self, needed: int) -> None:
+        """Reallocate the neighbour lists with room for `needed` partners, keeping all state."""
+        saved = self._state_arrays()
+        slots = math.ceil(1.25 * needed)
+        self._tree.destroy()
+        self._allocate(slots)
+        self._load_model(self.scene.replace(x=self.scene.x))
+        self._restore(saved)
+        self._rebuilds -= 1
+        self._rebuild()
+
+    def _reorder(self) -> None:
+        """Renumber particles by cell (then by scene index) so neighbours sit close in memory."""
+        x = self.state.x.to_numpy().astype(np.float64)
+        cell = np.floor((x - self.domain[0]) / self.cell).astype(np.int64)
+        cell = np.clip(cell, 0, self.dims - 1)
+        key = (cell[:, 2] * self.dims[1] + cell[:, 1]) * self.dims[0] + cell[:, 0]
+        perm = np.lexsort((self._ids, key))
+        if np.array_equal(perm, np.arange(len(perm))):
+            return
+        saved = self._state_arrays()
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(len(perm))
+        for name in ("x", "v", "omega", "x_ref", "xi_wall"):
+            if saved[name].shape[0] == len(perm):
+                saved[name] = saved[name][perm]
+        nbr, nbr_n, xi = saved["nbr"][:, perm], saved["nbr_n"][:, perm], saved["xi"]
+        if self.friction:
+            xi = xi[:, perm]
+        for b in range(2):  # renumber partners and re-sort each row
+            used = np.arange(nbr.shape[2])[None, :] < nbr_n[b][:, None]
+            mapped = np.where(used, inverse[np.where(used, nbr[b], 0)], np.iinfo(np.int32).max)
+            order = np.argsort(mapped, axis=1, kind="stable")
+            nbr[b] = np.take_along_axis(mapped, order, axis=1)
+            if self.friction:
+                xi[b] = np.take_along_axis(xi[b], order[:, :, None], axis=1)
+        saved.update(nbr=nbr.astype(np.int32), nbr_n=nbr_n, xi=xi)
+        self._ids = self._ids[perm]
+        self._load_model(self.scene)
+        self._restore(saved)
+
+    def _state_arrays(self) -> dict:
+        s = self.state
+        return {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall")}
+
+    def _restore(self, saved: dict) -> None:
+        s = self.state
+        for name in ("x", "v", "omega", "x_ref", "nbr_n", "xi_wall"):
+            getattr(s, name).from_numpy(saved[name])
+        k = min(saved["nbr"].shape[2], s.slots)
+        nbr = np.zeros(s.nbr.shape, np.int32)
+        nbr[:, :, :k] = saved["nbr"][:, :, :k]
+        s.nbr.from_numpy(nbr)
+        xi = np.zeros(s.xi.shape + (3,), self._np_fp)
+        xi[:, :, :k] = saved["xi"][:, :, :k]
+        s.xi.from_numpy(xi)
+
+    # ----- stepping -----------------------------------------------------------------------
+    def _wall_geometry(self) -> tuple:
+        """Scalar wall arguments of wall_forces after the material and control ones."""
+        sc = self.scene
+        imp = sc.impeller
+        blade = imp if isinstance(imp, Blade) else Blade()
+        lid = sc.shell is not None and sc.shell.lid
+        return (sc.shell.radius if sc.shell is not None else 0.0, sc.shell.height if lid else 0.0,
+                imp.radius if isinstance(imp, Disc) else 0.0,
+                -blade.tip_radius if blade.full_plates else 0.0, blade.tip_radius, 0.5 * blade.thickness,
+                blade.floor_clearance, blade.floor_clearance + blade.height,
+                sc.floor, sc.shell is not None, lid,
+                walls.BLADE if isinstance(imp, Blade) else walls.DISC if isinstance(imp, Disc) else walls.NONE,
+                self.plates, blade.full_plates, self.friction)
+
+    def _force_pass(self) -> None:
+        """Particle-particle then wall forces and torques into state.force / state.torque."""
+        md, s, c = self.model, self.state, self.control
+        pp, pw = self.scene.particle_particle, self.scene.particle_wall
+        contacts.pair_forces(s.x, s.v, s.omega, md.radius, md.mass, s.nbr, s.nbr_n, s.xi, s.force, s.torque,
+                             s.status, s.max_overlap, self._cur, pp.k_n, pp.zeta, pp.k_n * pp.k_t_ratio,
+                             pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction)
+        walls.wall_forces(s.x, s.v, s.omega, md.radius, md.mass, s.xi_wall, s.force, s.torque, s.max_overlap,
+                          pw.k_n, pw.zeta, pw.k_n * pw.k_t_ratio, pw.zeta * pw.damping_t_ratio, pw.friction,
+                          self.dt, c.spin, c.angle, *self._walls)
+
+    def step(self, n: int = 1) -> None:
+        """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips."""
+        if runtime.generation() != self._generation:
+            raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
+        md, s, sc, c = self.model, self.state, self.scene, self.control
+        g = sc.gravity
+        shell_r = sc.shell.radius if sc.shell is not None else 0.0
+        start = time.perf_counter()
+        for _ in range(n):
+            self._force_pass()
+            integrate.integrate(s.x, s.v, s.omega, s.force, s.torque, md.inv_mass, md.inv_inertia, s.x_ref,
+                                s.status, md.domain_lo, md.domain_hi, g[0], g[1], g[2], self.dt, 0.5 * sc.skin,
+                                shell_r, sc.shell is not None)
+            c.angle += c.spin * self.dt
+            self.steps += 1
+            self.t = self.steps * self.dt
+            status = s.status.to_numpy()
+            if status[st.ERROR]:
+                raise SimulationError(self._diagnose(status))
+            if status[st.REBUILD]:
+                self._rebuild()
+        ti.sync()
+        self._wall_seconds += time.perf_counter() - start
+        self._wall_steps += n
+
+    def forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Force [N] and torque [N m] on each particle (scene order) at the current state, without stepping.
+
+        Note: evaluating forces advances the tangential springs as a step would.
+        """
+        self._force_pass()
+        order = self._scene_order()
+        return self.state.force.to_numpy()[order], self.state.torque.to_numpy()[order]
+
+    def neighbour_rows(self, brute_force: bool = False) -> list[np.ndarray]:
+        """Each particle's Verlet-list partners (scene indices, sorted), from the cell list or, for
+        tests, rebuilt by the O(N^2) twin (which drops the contact history)."""
+        s = self.state
+        if brute_force:
+            neighbours.brute_force_lists(s.x, self.model.radius, s.nbr, s.nbr_n, s.status, self._cur, self.scene.skin)
+        nbr, nbr_n = s.nbr.to_numpy()[self._cur], s.nbr_n.to_numpy()[self._cur]
+        return [np.sort(self._ids[nbr[k, :nbr_n[k]]]) for k in self._scene_order()]
+
+    def _scene_order(self) -> np.ndarray:
+        order = np.empty_like(self._ids)
+        order[self._ids] = np.arange(len(self._ids))
+        return order
+
+    def _diagnose(self, status: np.ndarray) -> str:
+        k = int(status[st.PARTICLE])
+        x, v = self.state.x.to_numpy(), self.state.v.to_numpy()
+        pid = int(self._ids[k]) if 0 <= k < len(self._ids) else -1
+        where = f"particle {pid} at x={np.array2string(x[k], precision=5)} m, v={np.array2string(v[k], precision=4)} m/s" if pid >= 0 else "a particle"
+        when = f"t={self.t:.6g} s (step {self.steps})"
+        if status[st.ERROR] & st.NON_FINITE:
+            return f"non-finite state: {where} at {when}; try a smaller numerics.dt_fraction (dt = {self.dt:.3g} s = t_c/{self.t_c / self.dt:.1f})"
+        if status[st.ERROR] & st.OUTSIDE:
+            lo, hi = self.domain
+            return (f"escaped particle: {where} left the domain {lo.round(4).tolist()}..{hi.round(4).tolist()} m "
+                    f"at {when}; try a smaller dt, a lower rpm or a larger blade clearance")
+        return f"status error {int(status[st.ERROR])} at {when}"
+
+    # ----- control and output -------------------------------------------------------------
+    def set_rpm(self, rpm: float) -> None:
+        """Set the impeller speed [rev/min] (takes effect at the next step; no recompile)."""
+        if not math.isfinite(rpm):
+            raise ValueError(f"rpm = {rpm!r}: must be a finite number")
+        self.control.rpm = float(rpm)
+
+    def frame(self) -> Frame:
+        """A Frame of numpy copies, particles in scene order."""
+        s = self.state
+        order = self._scene_order()
+
+        def scene_order(field):
+            return field.to_numpy()[order]
+
+        return Frame(t=self.t, step=self.steps, x=scene_order(s.x), v=scene_order(s.v),
+                     omega=scene_order(s.omega), radius=self.scene.radius.copy(), labels=self.labels.copy(),
+                     impeller_angle=self.control.angle, rpm=self.control.rpm)
+
+    def diagnostics(self) -> dict:
+        """kinetic_energy [J] (translational + rotational), max_overlap (over contact diameter),
+        contacts (particle pairs touching), dt_over_tc, steps_per_second (wall clock of step())."""
+        s = self.state
+        m = self.scene.mass[self._ids]
+        r = self.scene.radius[self._ids]
+        v, w = s.v.to_numpy().astype(np.float64), s.omega.to_numpy().astype(np.float64)
+        ke = 0.5 * float(np.sum(m * np.sum(v * v, axis=1))) + 0.5 * float(np.sum(0.4 * m * r * r * np.sum(w * w, axis=1)))
+        return {
+            "kinetic_energy": ke,
+            "max_overlap": float(s.max_overlap[None]),
+            "contacts": int(s.status[st.CONTACTS]) // 2,
+            "dt_over_tc": self.dt / self.t_c,
+            "steps_per_second": self._wall_steps / self._wall_seconds if self._wall_seconds > 0 else 0.0,
+            "neighbour_slots": s.slots,
+            "rebuilds": self._rebuilds,
+        }
+
+    def close(self) -> None:
+        """Free the fields."""
+        self._tree.destroy()

@@ -1,0 +1,197 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from mixerlab.frame import Frame
+from mixerlab.io.runfile import RunWriter, clear_writer_flags, read_run
+
+N = 4
+RADIUS = np.linspace(1e-3, 2e-3, N)
+PARAMS = {"mixer": {"rpm": 60.0, "blades": 4, "name": "paddle", "spin_up": True},
+          "dt": 1e-5, "seed_list": [1, 2, 3], "phases": ["fill", "mix"], "note": None,
+          "table": [[1, 2], [3, 4]], "empty": []}
+PROV = {"version": "0.1.0", "git_hash": "abc123", "seed": 7, "precision": "f32",
+        "command_line": ["mixerlab", "run", "cfg.toml"]}
+
+
+def make_frame(k: int) -> Frame:
+    """Deterministic frame k; the SIGKILL writer below builds exactly the same data."""
+    x = (k + np.arange(3 * N, dtype=np.float64).reshape(N, 3)) * 0.5
+    return Frame(t=0.01 * k, step=10 * k, x=x, v=-x, omega=2 * x, radius=RADIUS,
+                 labels=((k + np.arange(N)) % 3).astype(np.int32), impeller_angle=0.1 * k, rpm=60.0 + k)
+
+
+def write_run(path, n_frames, **kw):
+    with RunWriter(path, radius=RADIUS, parameters=PARAMS, provenance=PROV, observables=["mix_index", "power"],
+                   **kw) as w:
+        for k in range(n_frames):
+            w.write_frame(make_frame(k), {"mix_index": k / 10})
+
+
+def assert_frames(run, ks):
+    assert run.n_frames == len(ks)
+    for i, k in enumerate(ks):
+        got, want = run.frame(i), make_frame(k)
+        for name in ("x", "v", "omega"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name).astype(np.float32))
+        np.testing.assert_array_equal(got.labels, want.labels)
+        assert (got.t, got.step, got.impeller_angle, got.rpm) == (want.t, want.step, want.impeller_angle, want.rpm)
+
+
+def test_round_trip(tmp_path):
+    path = tmp_path / "run.h5"
+    write_run(path, 3)
+    run = read_run(path)
+    assert_frames(run, [0, 1, 2])
+    assert run.positions.shape == run.velocities.shape == run.angular_velocities.shape == (3, N, 3)
+    assert run.positions.dtype == np.float32 and run.labels.dtype == np.int32 and run.labels.shape == (3, N)
+    np.testing.assert_array_equal(run.velocities, -run.positions)
+    np.testing.assert_array_equal(run.labels_at(-1), make_frame(2).labels)
+    np.testing.assert_array_equal(run.radius, RADIUS.astype(np.float32))
+    assert run.steps.dtype == np.int64 and run.steps.tolist() == [0, 10, 20]
+    assert run.times.dtype == np.float64 and run.times.tolist() == [0.0, 0.01, 0.02]
+    assert run.impeller_angle.tolist() == [0.0, 0.1, 0.2] and run.rpm.tolist() == [60.0, 61.0, 62.0]
+    assert set(run.observables) == {"mix_index", "power"}
+    assert run.observables["mix_index"].tolist() == [0.0, 0.1, 0.2]
+    assert np.isnan(run.observables["power"]).all()
+    assert run.parameters == PARAMS and run.provenance == PROV
+    assert [f.step for f in run.iter_frames()] == [0, 10, 20]
+    with pytest.raises(IndexError):
+        run.frame(3)
+
+    with h5py.File(path, "r") as f:
+        assert f["h5md"].attrs["version"].tolist() == [1, 1]
+        assert f["h5md/creator"].attrs["name"] == "mixerlab" and f["h5md/creator"].attrs["version"] == "0.1.0"
+        assert f.attrs["git_hash"] == "abc123" and f.attrs["seed"] == 7
+        assert list(f.attrs["command_line"]) == PROV["command_line"]
+        pos = f["particles/all/position/value"]
+        assert (pos.chunks, pos.maxshape, pos.compression) == ((1, N, 3), (None, N, 3), None)
+        assert pos.attrs["unit"] == "m"
+        assert f["particles/all/label/value"].chunks == (1, N)
+        assert f["particles/all/velocity/step"] == f["particles/all/position/step"]  # shared (hard link)
+        assert f["observables/rpm/time"].shape == (3,)
+        mixer = f["parameters/mixer"].attrs
+        assert (mixer["rpm"], mixer["blades"], mixer["name"], mixer["spin_up"]) == (60.0, 4, "paddle", True)
+        assert f["parameters"].attrs["seed_list"].tolist() == [1, 2, 3]
+
+
+def test_write_frame_rejects_bad_input(tmp_path):
+    with RunWriter(tmp_path / "run.h5", radius=RADIUS, parameters={}, provenance={}, observables=["m"]) as w:
+        with pytest.raises(ValueError, match="unknown observables"):
+            w.write_frame(make_frame(0), {"nope": 1.0})
+        bad = make_frame(0)
+        with pytest.raises(ValueError, match="frame.x"):
+            w.write_frame(Frame(**{**bad.__dict__, "x": bad.x[:2]}))
+        assert w.n_frames == 0
+    assert read_run(tmp_path / "run.h5").n_frames == 0
+
+
+def test_overwrite_refused_then_allowed(tmp_path):
+    path = tmp_path / "run.h5"
+    write_run(path, 2)
+    before, mtime = path.read_bytes(), path.stat().st_mtime_ns
+    with pytest.raises(FileExistsError) as err:
+        write_run(path, 1)
+    msg = str(err.value)
+    assert str(path) in msg and "--overwrite" in msg and "--resume" in msg and "\n" not in msg
+    assert path.read_bytes() == before and path.stat().st_mtime_ns == mtime
+    write_run(path, 1, overwrite=True)
+    assert read_run(path).n_frames == 1
+
+
+def test_append_continues(tmp_path):
+    path = tmp_path / "run.h5"
+    write_run(path, 2)
+    with RunWriter.append_to(path) as w:
+        assert w.n_frames == 2 and w.observables == ["mix_index", "power"]
+        for k in (2, 3):
+            w.write_frame(make_frame(k), {"mix_index": k / 10})
+    run = read_run(path)
+    assert_frames(run, [0, 1, 2, 3])
+    assert run.observables["mix_index"].tolist() == [0.0, 0.1, 0.2, 0.3]
+    # resuming from the checkpoint at step 10 drops the frames recorded after it
+    with RunWriter.append_to(path, after_step=10) as w:
+        assert w.n_frames == 2
+        w.write_frame(make_frame(2), {"mix_index": 0.2})
+    assert_frames(read_run(path), [0, 1, 2])
+
+
+def test_not_a_run_file(tmp_path):
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w", libver="latest") as f:
+        f["x"] = [1]
+    text = tmp_path / "notes.txt"
+    text.write_text("hello, this is not hdf5 at all........................")
+    with pytest.raises(ValueError, match="not a MixerLab run file"):
+        read_run(other)
+    with pytest.raises(ValueError, match="not a MixerLab run file"):
+        RunWriter.append_to(other)
+    with pytest.raises(ValueError, match="not an HDF5 file"):
+        RunWriter.append_to(text)
+
+
+WRITER = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from test_io_runfile import RADIUS, PARAMS, PROV, make_frame
+from mixerlab.io.runfile import RunWriter
+w = RunWriter({path!r}, radius=RADIUS, parameters=PARAMS, provenance=PROV, observables=["mix_index", "power"])
+k = 0
+while True:
+    w.write_frame(make_frame(k), {{"mix_index": k / 10}})
+    k += 1
+    time.sleep(0.005)
+"""
+
+
+def test_sigkill_leaves_readable_file(tmp_path):
+    path = tmp_path / "run.h5"
+    tests = Path(__file__).resolve().parent
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tests.parent), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-c", WRITER.format(tests=str(tests), path=str(path))], env=env)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            assert proc.poll() is None, "writer died"
+            assert time.monotonic() < deadline, "writer produced no frames"
+            try:
+                if path.exists() and read_run(path).n_frames >= 3:
+                    break
+            except (OSError, KeyError, ValueError):  # file still being created
+                pass
+            time.sleep(0.02)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    run = read_run(path)
+    assert run.n_frames >= 3
+    assert_frames(run, range(run.n_frames))
+    assert run.observables["mix_index"].tolist() == [k / 10 for k in range(run.n_frames)]
+    with h5py.File(path, "r", swmr=True) as f:  # plain h5py, as an SWMR reader
+        assert f["particles/all/position/value"].shape[0] >= run.n_frames
+    clear_writer_flags(path)
+    with h5py.File(path, "r") as f:  # and, once the flags are cleared, as anyone
+        assert f["particles/all/position/value"].shape[0] >= run.n_frames
+    with RunWriter.append_to(path) as w:  # resume after the crash
+        w.write_frame(make_frame(run.n_frames), {"mix_index": run.n_frames / 10})
+    assert_frames(read_run(path), range(run.n_frames + 1))
+
+
+def test_partial_frame_is_ignored_then_dropped_on_append(tmp_path):
+    """A kill between two resizes leaves some datasets one row longer: that frame is not complete."""
+    path = tmp_path / "run.h5"
+    write_run(path, 2)
+    with h5py.File(path, "r+", libver="latest") as f:
+        for name in ("position", "velocity"):
+            f[f"particles/all/{name}/value"].resize(3, axis=0)
+    assert read_run(path).n_frames == 2
+    with RunWriter.append_to(path) as w:
+        w.write_frame(make_frame(2), {"mix_index": 0.2})
+    assert_frames(read_run(path), [0, 1, 2])
