@@ -388,6 +388,43 @@ class Simulator:
             "rebuilds": self._rebuilds,
         }
 
+    def save_state(self) -> tuple[dict, dict]:
+        """Everything needed to continue this trajectory bit for bit: (arrays, meta).
+
+        Arrays are in the internal particle order (`ids` maps it to scene order) and include the
+        neighbour lists and tangential contact history; meta holds time, step, impeller and counters.
+        """
+        arrays = self._state_arrays()
+        arrays.update(ids=self._ids.copy(), labels=self.labels.copy())
+        meta = {"t": self.t, "steps": self.steps, "rebuilds": self._rebuilds, "angle": self.control.angle,
+                "rpm": self.control.rpm, "direction": self.control.direction, "slots": self.state.slots,
+                "precision": self.precision, "n": self.scene.n}
+        return arrays, meta
+
+    def load_state(self, arrays: dict, meta: dict) -> None:
+        """Continue from `save_state()` output of a Simulator built from the same scene."""
+        if int(meta["n"]) != self.scene.n or meta["precision"] != self.precision:
+            raise SimulationError(f"state of {meta['n']} particles in {meta['precision']} does not fit this "
+                                  f"simulator ({self.scene.n} particles in {self.precision})")
+        if int(meta["slots"]) != self.state.slots:
+            self._tree.destroy()
+            self._allocate(int(meta["slots"]))
+        self._ids = np.asarray(arrays["ids"]).copy()
+        self.labels = np.asarray(arrays["labels"]).copy()
+        self._load_model(self.scene)
+        self._restore(arrays)
+        self.state.status.fill(0)
+        self.state.status[st.PARTICLE] = st.NO_PARTICLE
+        self.t, self.steps, self._rebuilds = float(meta["t"]), int(meta["steps"]), int(meta["rebuilds"])
+        self.control = Control(float(meta["rpm"]), int(meta["direction"]), float(meta["angle"]))
+
+    def set_labels(self, labels: np.ndarray) -> None:
+        """Recolour: labels (N,) int in scene order."""
+        labels = np.asarray(labels, dtype=np.int32)
+        if labels.shape != (self.scene.n,):
+            raise ValueError(f"labels has shape {labels.shape}, expected ({self.scene.n},)")
+        self.labels = labels.copy()
+
     def close(self) -> None:
         """Free the fields."""
         self._tree.destroy()

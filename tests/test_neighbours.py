@@ -1,0 +1,90 @@
+"""Cell list and Verlet lists against the O(N^2) twin and a numpy reference."""
+import numpy as np
+import pytest
+
+from mixerlab import Material, Scene, Shell, Simulator
+
+
+def _dense(rng, n=3000, box=0.016):
+    """Random positions (overlaps allowed, as in a compressed bed) with 1:2 polydisperse radii,
+    some particles placed exactly on cell boundaries."""
+    x = rng.uniform(0, box, (n, 3))
+    radius = rng.uniform(0.0005, 0.001, n)
+    return x, radius
+
+
+def _reference_rows(x, radius, cutoff_extra):
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    near = d < radius[:, None] + radius[None] + cutoff_extra
+    np.fill_diagonal(near, False)
+    return [np.flatnonzero(row) for row in near]
+
+
+def test_cell_list_matches_brute_force():
+    rng = np.random.default_rng(11)
+    x, radius = _dense(rng)
+    scene = Scene.from_arrays(x, radii=radius, floor=False, gravity=(0, 0, 0),
+                              particle_particle=Material(friction=0.0),
+                              domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016))
+    sim = Simulator(scene, precision="float64")
+    cell = sim.cell
+    x[:50] = np.round(x[:50] / cell) * cell  # exactly on cell faces, edges and corners
+    sim = Simulator(scene.replace(x=x), precision="float64")
+    rows = sim.neighbour_rows()
+    reference = _reference_rows(x, radius, scene.skin)
+    assert sum(len(r) for r in rows) > 10 * len(rows)  # dense: many neighbours each
+    for got, want in zip(rows, reference):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(np.concatenate(sim.neighbour_rows(brute_force=True)), np.concatenate(reference))
+
+
+@pytest.mark.parametrize("precision,rtol", [("float64", 1e-12), ("float32", 1e-4)])
+def test_forces_match_numpy_reference(precision, rtol):
+    """Frictionless elastic spheres at rest: F_i = sum_j k (r_i + r_j - d_ij) n_ij over touching j."""
+    rng = np.random.default_rng(12)
+    x, radius = _dense(rng, n=800)
+    scene = Scene.from_arrays(x, radii=radius, floor=False, gravity=(0, 0, 0),
+                              particle_particle=Material(restitution=1.0, friction=0.0),
+                              domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016))
+    force, _ = Simulator(scene, precision=precision).forces()
+    d = x[:, None] - x[None]
+    dist = np.linalg.norm(d, axis=-1)
+    np.fill_diagonal(dist, np.inf)
+    overlap = np.clip(radius[:, None] + radius[None] - dist, 0, None)
+    want = (1000.0 * overlap / dist)[..., None] * d
+    want = want.sum(1)
+    scale = np.abs(want).max()
+    np.testing.assert_allclose(force, want, rtol=0, atol=rtol * scale)
+
+
+def test_history_survives_rebuilds_and_reordering():
+    """A sheared frictional pair keeps its tangential spring across many list rebuilds and
+    particle re-sorts: the force equals that of a run that never rebuilds (huge skin)."""
+    r = 0.00075
+    x = [[0, 0, 0.01], [2 * r - 1e-5, 0, 0.01]]
+    v = [[0, 0.05, 0], [0, -0.05, 0]]
+    common = dict(radii=r, floor=False, gravity=(0, 0, 0), particle_particle=Material(friction=0.9),
+                  domain_lo=(-0.01, -0.01, 0), domain_hi=(0.01, 0.01, 0.02))
+    finals = []
+    for skin, reorder in ((2e-6, 1), (3e-3, 0)):
+        sim = Simulator(Scene.from_arrays(x, v, skin=skin, reorder_every=reorder, **common), precision="float64")
+        sim.step(30)
+        finals.append(sim.frame())
+        rebuilds = sim.diagnostics()["rebuilds"]
+        assert (rebuilds > 10) == (skin < 1e-5)
+    np.testing.assert_allclose(finals[0].v, finals[1].v, rtol=1e-9, atol=1e-12)
+    assert abs(finals[0].omega[0, 2]) > 1.0  # the tangential spring really acted
+
+
+def test_neighbour_buffer_grows_instead_of_clipping():
+    """With 8 slots and a dense cluster, the lists grow to hold every neighbour."""
+    rng = np.random.default_rng(2)
+    x = rng.uniform(0, 0.004, (200, 3))
+    scene = Scene.from_arrays(x, radii=0.0005, floor=False, gravity=(0, 0, 0), max_neighbours=8,
+                              domain_lo=(-0.01, -0.01, -0.01), domain_hi=(0.01, 0.01, 0.01))
+    sim = Simulator(scene, precision="float64")
+    reference = _reference_rows(x, scene.radius, scene.skin)
+    assert max(len(r) for r in reference) > 8
+    assert sim.diagnostics()["neighbour_slots"] >= max(len(r) for r in reference)
+    for got, want in zip(sim.neighbour_rows(), reference):
+        np.testing.assert_array_equal(got, want)
