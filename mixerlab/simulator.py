@@ -104,6 +104,22 @@ class Control:
         return self.direction * rpm_to_rad_s(self.rpm)
 
 
+class _PhaseClock:
+    """Adds synchronised wall time per phase into a dict; does nothing without one."""
+
+    def __init__(self, timings: dict | None):
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def lap(self, phase: str) -> None:
+        if self.timings is None:
+            return
+        ti.sync()
+        now = time.perf_counter()
+        self.timings[phase] = self.timings.get(phase, 0.0) + now - self.last
+        self.last = now
+
+
 class Simulator:
     """Steps a Scene (or the filled mixer of a Config) on Taichi. See the module docstring."""
 
@@ -212,7 +228,7 @@ class Simulator:
         slots = math.ceil(1.25 * needed)
         self._tree.destroy()
         self._allocate(slots)
-        self._load_model(self.scene.replace(x=self.scene.x))
+        self._load_model(self.scene)
         self._restore(saved)
         self._rebuilds -= 1
         self._rebuild()
@@ -278,27 +294,35 @@ class Simulator:
                 walls.BLADE if isinstance(imp, Blade) else walls.DISC if isinstance(imp, Disc) else walls.NONE,
                 self.plates, blade.full_plates, self.friction)
 
-    def _force_pass(self) -> None:
+    def _force_pass(self, clock: "_PhaseClock | None" = None) -> None:
         """Particle-particle then wall forces and torques into state.force / state.torque."""
+        clock = clock or _PhaseClock(None)
         md, s, c = self.model, self.state, self.control
         pp, pw = self.scene.particle_particle, self.scene.particle_wall
         contacts.pair_forces(s.x, s.v, s.omega, md.radius, md.mass, s.nbr, s.nbr_n, s.xi, s.force, s.torque,
                              s.status, s.max_overlap, self._cur, pp.k_n, pp.zeta, pp.k_n * pp.k_t_ratio,
                              pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction)
+        clock.lap("contacts")
         walls.wall_forces(s.x, s.v, s.omega, md.radius, md.mass, s.xi_wall, s.force, s.torque, s.max_overlap,
                           pw.k_n, pw.zeta, pw.k_n * pw.k_t_ratio, pw.zeta * pw.damping_t_ratio, pw.friction,
                           self.dt, c.spin, c.angle, *self._walls)
+        clock.lap("walls")
 
-    def step(self, n: int = 1) -> None:
-        """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips."""
+    def step(self, n: int = 1, timings: dict | None = None) -> None:
+        """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips.
+
+        With `timings` (a dict), each phase is synchronised and its wall time [s] added under
+        'contacts', 'walls', 'integrate' (with the guard read-back) and 'neighbours'.
+        """
         if runtime.generation() != self._generation:
             raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
         md, s, sc, c = self.model, self.state, self.scene, self.control
         g = sc.gravity
         shell_r = sc.shell.radius if sc.shell is not None else 0.0
+        clock = _PhaseClock(timings)
         start = time.perf_counter()
         for _ in range(n):
-            self._force_pass()
+            self._force_pass(clock)
             integrate.integrate(s.x, s.v, s.omega, s.force, s.torque, md.inv_mass, md.inv_inertia, s.x_ref,
                                 s.status, md.domain_lo, md.domain_hi, g[0], g[1], g[2], self.dt, 0.5 * sc.skin,
                                 shell_r, sc.shell is not None)
@@ -306,10 +330,12 @@ class Simulator:
             self.steps += 1
             self.t = self.steps * self.dt
             status = s.status.to_numpy()
+            clock.lap("integrate")
             if status[st.ERROR]:
                 raise SimulationError(self._diagnose(status))
             if status[st.REBUILD]:
                 self._rebuild()
+                clock.lap("neighbours")
         ti.sync()
         self._wall_seconds += time.perf_counter() - start
         self._wall_steps += n

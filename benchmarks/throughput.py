@@ -1,0 +1,121 @@
+"""Throughput of the DEM step on a settled bed with the blade turning.
+
+Scene (issue 2): about 35 000 particles of 1.45-1.55 mm, 2500 kg/m^3, k = 1000 N/m, e = 0.9,
+mu = 0.4, dt = 9 us, in a 75 mm-diameter shell with the 2-arm blade at 100 rpm. The bed is filled,
+settled once (impeller at rest) and cached under .cache/; later runs start from the cache.
+
+Prints, for each thread count and scene variant: compile (first call) time, particle-steps per
+second (median and spread over repeats, after a warm-up, with ti.sync before each clock stop) and
+the time per phase.
+
+    python benchmarks/throughput.py [--particles 35000] [--steps 400] [--repeats 5] [--threads 1 2]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from mixerlab import Material, Scene, Simulator
+from mixerlab.config import Config, ParticlesConfig, ShellConfig
+from mixerlab.io import load_checkpoint, save_checkpoint
+
+CACHE = Path(__file__).resolve().parent.parent / ".cache" / "bench"
+DT = 9e-6
+
+
+def bench_scene(particles: int) -> Scene:
+    config = Config(shell=ShellConfig(radius_m=0.0375, height_m=0.08), particles=ParticlesConfig(count=particles))
+    return Scene.from_config(config).replace(dt=DT, rpm=100.0)
+
+
+def settled_state(scene: Scene, settle_s: float, threads: int) -> tuple[dict, dict]:
+    """State of the bed after `settle_s` with the impeller at rest (cached on disk)."""
+    key = hashlib.sha1(json.dumps([scene.n, settle_s, DT, float(scene.x.sum())]).encode()).hexdigest()[:12]
+    path = CACHE / f"bed-{scene.n}-{key}.h5"
+    if path.exists():
+        return load_checkpoint(path)
+    print(f"settling {scene.n} particles for {settle_s} s (once; cached in {path}) ...", flush=True)
+    sim = Simulator(scene.replace(rpm=0.0), threads=threads)
+    sim.step(int(round(settle_s / DT)))
+    arrays, meta = sim.save_state()
+    CACHE.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, arrays, meta)
+    return arrays, meta
+
+
+def variants(scene: Scene) -> dict[str, Scene]:
+    """The full scene and what it costs to model less."""
+    frictionless = dataclasses.replace(scene.particle_particle, friction=0.0)
+    return {
+        "blade+friction": scene,
+        "no impeller": scene.replace(impeller=None),
+        "frictionless": scene.replace(particle_particle=frictionless,
+                                      particle_wall=dataclasses.replace(scene.particle_wall, friction=0.0)),
+    }
+
+
+def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, repeats: int) -> dict:
+    sim = Simulator(scene, threads=threads)
+    arrays, meta = state
+    if not scene.friction:
+        arrays = dict(arrays, xi=np.zeros((2, 1, 1, 3), arrays["xi"].dtype),
+                      xi_wall=np.zeros((1, 1, 3), arrays["xi_wall"].dtype))
+    sim.load_state(arrays, dict(meta, rpm=100.0))
+    start = time.perf_counter()
+    sim.step(1)
+    ti.sync()
+    first = time.perf_counter() - start
+    sim.step(50)  # warm-up
+    rates, phases = [], {}
+    for _ in range(repeats):
+        start = time.perf_counter()
+        sim.step(steps)
+        ti.sync()
+        rates.append(scene.n * steps / (time.perf_counter() - start))
+    sim.step(steps, timings=phases)
+    total = sum(phases.values())
+    d = sim.diagnostics()
+    sim.close()
+    return {"first_call_s": first, "median": statistics.median(rates), "min": min(rates), "max": max(rates),
+            "phases": {k: v / total for k, v in phases.items()}, "contacts_per_particle": 2 * d["contacts"] / scene.n,
+            "rebuild_every": sim.steps / max(d["rebuilds"], 1)}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--particles", type=int, default=35000)
+    ap.add_argument("--steps", type=int, default=400, help="steps per timed repeat")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--settle-s", type=float, default=0.4)
+    ap.add_argument("--variants", nargs="+", default=None, help="subset of scene variants")
+    args = ap.parse_args(argv)
+    scene = bench_scene(args.particles)
+    state = settled_state(scene, args.settle_s, max(args.threads))
+    print(f"\n{scene.n} particles, dt = {DT * 1e6:.1f} us (t_c/{scene.collision_time() / DT:.1f}), "
+          f"blade at 100 rpm, {args.repeats} x {args.steps} steps, taichi {ti.__version__}\n")
+    header = (f"{'threads':>7} {'scene':<15} {'first call s':>12} {'M p-steps/s':>11} {'spread':>13} "
+              f"{'contacts':>8} {'rebuild':>7}  phases (share of step time)")
+    print(header)
+    print("-" * len(header))
+    for threads in args.threads:
+        for name, variant in variants(scene).items():
+            if args.variants and name not in args.variants:
+                continue
+            r = measure(variant, state, threads, args.steps, args.repeats)
+            phases = ", ".join(f"{k} {100 * v:.0f}%" for k, v in sorted(r["phases"].items(), key=lambda kv: -kv[1]))
+            print(f"{threads:>7} {name:<15} {r['first_call_s']:>12.2f} {r['median'] / 1e6:>11.2f} "
+                  f"{r['min'] / 1e6:>6.2f}-{r['max'] / 1e6:<6.2f} {r['contacts_per_particle']:>8.2f} "
+                  f"{r['rebuild_every']:>7.1f}  {phases}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,308 @@
+"""The `mixerlab` command line.
+
+    mixerlab run PRESET [--set section.key=value ...] [--out RUN.h5] [--resume] [--overwrite] [--quiet]
+
+Subcommands are registered in SUBCOMMANDS (name -> help, arguments, handler); `run` lives here,
+`analyze`, `reproduce`, `serve` and `bench` are added there by their own modules.
+
+Exit codes: 0 done; 1 the simulation failed (the diagnosis is printed); 2 bad input (one line on
+stderr naming the key or path, the value and what is allowed, and nothing written or changed);
+130 interrupted by Ctrl-C (SIGINT; 143 for SIGTERM): a checkpoint was written and the run file
+closed cleanly, and `--resume` continues it. A second Ctrl-C stops at once without a checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from . import bedcache
+from .config import Config, ConfigError
+from .io import RunWriter, load_checkpoint, read_run, save_checkpoint, write_xdmf
+from .protocol import OBSERVABLES, STAGES, Protocol, Schedule
+from .provenance import provenance, run_fingerprint
+from .simulator import SimulationError, Simulator
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+CHUNK_PARTICLE_STEPS = 2_000_000  # about 0.4 s of stepping on two cores between two looks at the clock
+
+
+class UsageError(Exception):
+    """Bad command-line input found by the CLI itself; the message is one line."""
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    """One `mixerlab NAME`: help line, argument definitions, and handler(args) -> exit code."""
+
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    handler: Callable[[argparse.Namespace], int]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+# ----- mixerlab run --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunPaths:
+    """A run file RUN.h5 and its companions RUN.ckpt.h5 (checkpoint) and RUN.xdmf (ParaView)."""
+
+    run: Path
+    checkpoint: Path
+    xdmf: Path
+
+    @classmethod
+    def for_run(cls, run: Path) -> "RunPaths":
+        return cls(run, run.with_suffix(".ckpt.h5"), run.with_suffix(".xdmf"))
+
+
+def resolve_preset(text: str) -> Path:
+    """A preset path, or the name of a shipped preset (`smoke` for presets/smoke.toml)."""
+    path = Path(text)
+    if path.is_file():
+        return path
+    named = PRESET_DIR / f"{text}.toml"
+    if path.suffix != ".toml" and named.is_file():
+        return named
+    shipped = ", ".join(sorted(p.stem for p in PRESET_DIR.glob("*.toml")))
+    raise UsageError(f"preset: file '{text}' not found (give a .toml path or a shipped preset: {shipped})")
+
+
+def _add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("preset", help="preset TOML file, or a shipped preset's name (e.g. smoke)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a setting, e.g. --set impeller.rpm=60 (repeatable)")
+    p.add_argument("--out", type=Path, help="run file (default: output.path, else runs/<preset name>.h5)")
+    p.add_argument("--resume", action="store_true", help="continue the run from RUN.ckpt.h5")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run file and checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    p.add_argument("--bed-cache", type=Path, default=bedcache.DEFAULT_DIRECTORY, metavar="DIR",
+                   help=f"settled-bed cache directory (default: {bedcache.DEFAULT_DIRECTORY})")
+    p.add_argument("--no-bed-cache", action="store_true", help="settle the bed even if a cached one exists")
+
+
+def _check_fresh(paths: RunPaths, overwrite: bool) -> None:
+    if paths.run.suffix != ".h5":
+        raise UsageError(f"--out '{paths.run}': a run file name must end in .h5")
+    if paths.run.is_dir():
+        raise UsageError(f"--out '{paths.run}' is a directory; give a file name ending in .h5")
+    for path in (paths.run, paths.checkpoint):
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"'{path}' already exists; pass --overwrite to replace it or --resume to continue it")
+
+
+def _resume_point(paths: RunPaths, config: Config) -> tuple[dict, dict]:
+    """The checkpoint (arrays, meta) to resume, after checking that it and the run file belong to config."""
+    for path, what in ((paths.run, "run file"), (paths.checkpoint, "checkpoint")):
+        if not path.is_file():
+            raise UsageError(f"--resume: {what} '{path}' not found; start the run without --resume")
+    try:
+        arrays, meta = load_checkpoint(paths.checkpoint)
+        run_print = read_run(paths.run).provenance.get("config_fingerprint")
+    except (OSError, ValueError, KeyError) as exc:
+        raise UsageError(f"--resume: cannot read '{paths.checkpoint}' or '{paths.run}': {exc}") from None
+    want = run_fingerprint(config)
+    for path, got in ((paths.checkpoint, meta.get("fingerprint")), (paths.run, run_print)):
+        if got != want:
+            raise UsageError(f"--resume: '{path}' is a resume file from another preset or settings (fingerprint "
+                             f"{got}, expected {want} for '{config.name}' with these --set values)")
+    return arrays, meta
+
+
+class _StopRequest:
+    """Turns SIGINT/SIGTERM into a request honoured between chunks; a second signal acts at once."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __enter__(self) -> "_StopRequest":
+        self.signum = 0
+        self._previous = {}
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum, _frame) -> None:
+        self.signum = signum
+        self._restore()
+
+    def _restore(self) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+    def __exit__(self, *exc) -> None:
+        self._restore()
+
+
+class _Run:
+    """One `mixerlab run`: the protocol, its run file, checkpoints, the bed cache and the progress bar."""
+
+    def __init__(self, config: Config, sim: Simulator, paths: RunPaths, writer: RunWriter, quiet: bool):
+        self.config, self.sim, self.paths, self.writer = config, sim, paths, writer
+        self.protocol = Protocol(config, sim)
+        self.fingerprint = run_fingerprint(config)
+        self.quiet = quiet
+        self.bar = tqdm(total=self.protocol.schedule.run_end, initial=sim.steps, unit="step", disable=quiet,
+                        dynamic_ncols=True, file=sys.stderr)
+
+    def log(self, message: str) -> None:
+        if not self.quiet:
+            tqdm.write(message, file=sys.stderr)
+
+    def frame(self, observables: dict | None = None) -> dict:
+        """Write a frame of the current state (observables measured unless given); return them."""
+        frame = self.sim.frame()
+        obs = observables or self.protocol.observables(frame)
+        self.writer.write_frame(frame, obs)
+        if frame.step == self.protocol.schedule.settle_end and frame.step > 0:
+            target = self.config.particles.bed_depth_m
+            self.log(f"settled bed: depth {1e3 * obs['bed_depth_m']:.2f} mm (target {1e3 * target:.2f} mm), "
+                     f"solids fraction {obs['solids_fraction']:.3f}")
+        return obs
+
+    def checkpoint(self) -> None:
+        """Atomic checkpoint of the full state, stage and labels; refresh the XDMF sidecar."""
+        arrays, state = self.sim.save_state()
+        save_checkpoint(self.paths.checkpoint, arrays, {"fingerprint": self.fingerprint, "state": state,
+                                                        "stage": STAGES[self.protocol.stage],
+                                                        "frames": self.writer.n_frames})
+        write_xdmf(self.paths.run, self.paths.xdmf)
+
+    def start(self, bed: bedcache.SettledBed | None) -> None:
+        """Step 0 of a fresh run: the fill frame, then the cached settled bed if there is one."""
+        self.protocol.begin()
+        self.frame()
+        if bed is not None:
+            bed.restore(self.sim)
+            self.frame(bed.observables)
+            self.bar.update(self.sim.steps - self.bar.n)
+
+    def go(self, stop: _StopRequest, bed_cache: Path | None) -> int:
+        """Step to the end of the protocol (or to a stop request); return the exit code."""
+        sim, sch = self.sim, self.protocol.schedule
+        chunk = min(500, max(10, CHUNK_PARTICLE_STEPS // sim.scene.n))
+        t_end = sch.run_end * sch.dt
+        checkpointed = sim.steps
+        while not self.protocol.done:
+            step = self.protocol.advance(chunk)
+            if sch.is_frame(step):
+                obs = self.frame()
+                if step == sch.settle_end and bed_cache is not None:
+                    bedcache.save_bed(bed_cache, self.config, sim, obs)
+            if sch.is_checkpoint(step):
+                self.checkpoint()
+                checkpointed = step
+            self.bar.set_description_str(STAGES[self.protocol.stage], refresh=False)
+            self.bar.set_postfix_str(f"t={sim.t:.3f}/{t_end:.3f} s", refresh=False)
+            self.bar.update(step - self.bar.n)
+            if stop.signum:
+                if checkpointed != step:
+                    self.checkpoint()
+                self.log(f"stopped at t = {sim.t:.4f} s (step {step}); continue with --resume")
+                return 128 + stop.signum
+        return 0
+
+    def close(self) -> None:
+        self.bar.close()
+        self.writer.close()
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """`mixerlab run`: validate everything, then run the protocol into the run file."""
+    preset = resolve_preset(args.preset)
+    config = Config.from_toml(preset, args.set)
+    paths = RunPaths.for_run(args.out or Path(config.output.path or f"runs/{config.name}.h5"))
+    if args.resume and args.overwrite:
+        raise UsageError("--resume and --overwrite exclude each other: resume a run or replace it")
+    resume = _resume_point(paths, config) if args.resume else None
+    if resume is None:
+        _check_fresh(paths, args.overwrite)
+    sim = Simulator(config)
+    bed_cache = None if args.no_bed_cache else args.bed_cache
+    wall = time.perf_counter()
+    bed = None
+    if resume is not None:
+        arrays, meta = resume
+        sim.load_state(arrays, meta["state"])
+        writer = RunWriter.append_to(paths.run, after_step=sim.steps)
+    else:
+        if bed_cache is not None and Schedule.from_config(config, sim.dt).settle_end > 0:
+            bed = bedcache.load_bed(bed_cache, config)
+        paths.run.parent.mkdir(parents=True, exist_ok=True)
+        paths.checkpoint.unlink(missing_ok=True)  # only there with --overwrite
+        cached = "off" if bed_cache is None else "miss" if bed is None else "hit"
+        prov = provenance(config, ["mixerlab", *args.argv]) | {"bed_cache": cached}
+        writer = RunWriter(paths.run, radius=sim.scene.radius, parameters=config.to_dict(), provenance=prov,
+                           observables=OBSERVABLES, overwrite=args.overwrite)
+    run = _Run(config, sim, paths, writer, args.quiet)
+    try:
+        with _StopRequest() as stop:
+            if resume is None:
+                run.start(bed)
+            start_step = sim.steps
+            code = run.go(stop, bed_cache)
+    finally:
+        run.close()
+    write_xdmf(paths.run, paths.xdmf)
+    if code == 0:
+        wall = time.perf_counter() - wall
+        run.log(f"wrote {paths.run}: {writer.n_frames} frames to t = {sim.t:.4f} s, "
+                f"{sim.steps - start_step} steps in {wall:.1f} s")
+    return code
+
+
+SUBCOMMANDS: dict[str, Subcommand] = {
+    "run": Subcommand("run a preset's whole protocol headless into an HDF5 run file", _add_run_arguments,
+                      run_command),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="mixerlab", description="A DEM laboratory for granular mixing in high-shear mixers.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, command in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=command.help, description=command.help)
+        command.add_arguments(p)
+        p.set_defaults(handler=command.handler)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `mixerlab`; returns the exit code (see the module docstring)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    args.argv = argv
+    try:
+        return args.handler(args)
+    except (ConfigError, UsageError, FileExistsError) as exc:
+        message = " ".join(str(exc).split())
+        print(f"mixerlab {args.command}: {message}", file=sys.stderr)
+        return 2
+    except SimulationError as exc:
+        print(f"mixerlab {args.command}: simulation failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"mixerlab {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""Config validation over a table of bad inputs; the shipped presets; docs/PRESETS.md is generated."""
+from pathlib import Path
+
+import pytest
+
+from mixerlab import presets_doc
+from mixerlab.config import Config, ConfigError
+from mixerlab.protocol import Schedule
+from mixerlab.scene import Scene
+
+PRESETS = Path(__file__).resolve().parent.parent / "presets"
+SMOKE = PRESETS / "smoke.toml"
+
+# (override on the smoke preset, key the message must name, what it must say is allowed)
+BAD_SETTINGS = [
+    ("impeller.rmp=60", "impeller.rmp", "did you mean 'impeller.rpm'?"),
+    ("partcles.count=5", "partcles", "did you mean 'particles'?"),
+    ("impeller.rpm=fast", "impeller.rpm", "must be a float"),
+    ("impeller.blade_arms=2.5", "impeller.blade_arms", "must be a int"),
+    ("shell.radius_m=-0.07", "shell.radius_m", "> 0"),
+    ("shell.height_m=0", "shell.height_m", "> 0"),
+    ("particles.diameter_min_m=0", "particles.diameter_min_m", "> 0"),
+    ("particles.density_kg_m3=-2500", "particles.density_kg_m3", "> 0"),
+    ("particles.diameter_max_m=0.001", "particles.diameter_max_m", ">= particles.diameter_min_m"),
+    ("particles.bed_depth_m=0.09", "particles.bed_depth_m", "shallower than the shell"),
+    ("impeller.blade_span_m=0.2", "impeller.blade_span_m", "must fit in the shell"),
+    ("impeller.blade_wall_clearance_m=-0.001", "impeller.blade_wall_clearance_m", ">= 0"),
+    ("impeller.blade_floor_clearance_m=-0.001", "impeller.blade_floor_clearance_m", ">= 0"),
+    ("impeller.rpm=nan", "impeller.rpm", "finite"),
+    ("impeller.rpm=inf", "impeller.rpm", "finite"),
+    ("numerics.dt_fraction=0.2", "numerics.dt_fraction", "(0, 0.125]"),
+    ("impeller.type=paddle", "impeller.type", "blade, disc, none"),
+    ("protocol.colouring=stripes", "protocol.colouring", "quadrants, annuli, layers"),
+    ("protocol.settle_s=-1", "protocol.settle_s", ">= 0"),
+    ("output.frame_interval_s=0", "output.frame_interval_s", "> 0"),
+]
+
+
+@pytest.mark.parametrize("override, key, allowed", BAD_SETTINGS, ids=[b[0] for b in BAD_SETTINGS])
+def test_bad_setting_is_refused_in_one_line(override, key, allowed):
+    with pytest.raises(ConfigError) as exc:
+        Config.from_toml(SMOKE, [override])
+    message = str(exc.value)
+    assert "\n" not in message and f"'{key}" in message and allowed in message
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[shell\nradius_m = 0.07\n', "is not valid TOML"),
+    ('[impeller]\nrpm = nan\n', "'impeller.rpm' = nan"),
+    ('[impeller]\nrpm = -inf\n', "'impeller.rpm' = -inf"),
+    ('[shell]\nradius = 0.07\n', "did you mean 'shell.radius_m'?"),
+])
+def test_bad_preset_file_is_refused_in_one_line(tmp_path, text, words):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        Config.from_toml(path)
+    assert "\n" not in str(exc.value) and words in str(exc.value)
+
+
+def test_missing_preset_file_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        Config.from_toml(tmp_path / "nope.toml")
+
+
+def test_overrides_beat_the_preset_which_beats_the_defaults():
+    config = Config.from_toml(SMOKE, ["impeller.rpm=60", "impeller.type=disc"])
+    assert config.impeller.rpm == 60.0 and config.impeller.type == "disc"
+    assert config.shell.radius_m == 0.020  # from the preset
+    assert config.material.particle_particle.restitution == 0.9  # a default
+    assert config.name == "smoke"
+
+
+def _load(name: str) -> Config:
+    return Config.from_toml(PRESETS / f"{name}.toml")
+
+
+@pytest.mark.parametrize("impeller", ["blade", "disc"])
+@pytest.mark.parametrize("colouring", ["quadrants", "annuli"])
+def test_paper_presets_are_the_paper(impeller, colouring):
+    c = _load(f"paper-{impeller}-{colouring}")
+    assert (c.impeller.type, c.impeller.rpm, c.impeller.direction) == (impeller, 100.0, 1)
+    assert (c.shell.radius_m, c.shell.height_m) == (0.070, 0.080)
+    p = c.particles
+    assert (p.diameter_min_m, p.diameter_max_m, p.density_kg_m3, p.bed_depth_m) == (0.00145, 0.00155, 2500.0, 0.025)
+    for m in (c.material.particle_particle, c.material.particle_wall):
+        assert (m.stiffness_n_N_m, m.restitution, m.friction) == (1000.0, 0.9, 0.4)
+    assert (c.protocol.settle_s, c.protocol.spinup_revolutions, c.protocol.run_s) == (1.0, 2.0, 8.0)
+    assert c.protocol.colouring == colouring
+    assert c.impeller.disc_radius(c.shell.radius_m) == pytest.approx(0.068)
+    assert 120_000 <= Scene.from_config(c).n <= 140_000
+
+
+@pytest.mark.parametrize("case", ["blade-quadrants", "blade-annuli", "disc-quadrants", "disc-annuli"])
+def test_fast_presets_differ_from_the_paper_only_in_particle_size_and_fit_the_budget(case):
+    fast, paper = _load(f"fast-{case}"), _load(f"paper-{case}")
+    assert fast.replace(name=paper.name, particles=paper.particles, output=paper.output) == paper
+    assert fast.particles.diameter_max_m / fast.particles.diameter_min_m == pytest.approx(
+        paper.particles.diameter_max_m / paper.particles.diameter_min_m, rel=1e-3)
+    scene = Scene.from_config(fast)
+    steps = Schedule.from_config(fast, scene.time_step()).run_end
+    assert steps * scene.n / presets_doc.PARTICLE_STEPS_PER_S <= 12 * 60  # whole protocol on two cores
+
+
+def test_classroom_and_smoke_sizes():
+    classroom, smoke = Scene.from_config(_load("classroom")), Scene.from_config(_load("smoke"))
+    assert 3000 <= classroom.n <= 4000
+    assert 200 <= smoke.n <= 900
+    config = _load("smoke")
+    assert (config.protocol.settle_s, config.protocol.spinup_revolutions, config.protocol.run_s) == (0.05, 0.25, 0.1)
+
+
+def test_presets_doc_is_generated_from_the_config():
+    doc = presets_doc.DOC.read_text()
+    assert doc == presets_doc.generate(), "docs/PRESETS.md is stale: run python -m mixerlab.presets_doc"
+    for key, _, _ in presets_doc._rows(Config):
+        assert f"`{key}`" in doc
