@@ -25,6 +25,7 @@ from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
 PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
+MAX_CELLS = 8_000_000  # cap on the cell-list grid
 
 
 class SimulationError(RuntimeError):
@@ -160,12 +161,13 @@ class Simulator:
 
     # ----- build ---------------------------------------------------------------------------
     def _grid(self, scene: Scene) -> None:
+        """Cells of at least the list cutoff 2 r_max + skin, enlarged so a huge domain stays under
+        MAX_CELLS (larger cells stay correct, only slower)."""
         lo, hi = scene.domain()
         self.domain = (lo, hi)
-        self.cell = 2.0 * float(scene.radius.max()) + scene.skin
+        cutoff = 2.0 * float(scene.radius.max()) + scene.skin
+        self.cell = max(cutoff, float(np.prod(hi - lo) / MAX_CELLS) ** (1 / 3))
         self.dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(int), 1)
-        if int(np.prod(self.dims)) > 50_000_000:
-            raise SimulationError(f"neighbour grid of {self.dims.tolist()} cells is too large: give the scene a smaller domain")
 
     def _allocate(self, slots: int) -> None:
         n = self.scene.n

@@ -1,0 +1,96 @@
+"""Build-time refusals and run-time guards of the engine, and bit-identical continuation."""
+import math
+
+import numpy as np
+import pytest
+
+from mixerlab import ConfigError, Material, Scene, Shell, SimulationError, Simulator
+
+R = 0.00075
+
+
+def _pair(**options):
+    return Scene.from_arrays([[0, 0, 0.01], [2 * R + 1e-5, 0, 0.01]], velocities=[[0.5, 0, 0], [-0.5, 0, 0]],
+                             radii=R, floor=False, gravity=(0, 0, 0), **options)
+
+
+def test_dt_above_an_eighth_of_tc_is_refused_naming_both():
+    scene = _pair()
+    t_c = scene.collision_time()
+    Simulator(scene.replace(dt=t_c / 8))  # at the limit: accepted
+    with pytest.raises(ConfigError) as err:
+        Simulator(scene.replace(dt=t_c / 7))
+    assert f"t_c = {t_c:.4g} s" in str(err.value) and f"'dt' = {t_c / 7:.4g} s" in str(err.value)
+
+
+def test_collision_time_formula():
+    """t_c = pi / sqrt(k/m - (c/2m)^2) with c = 2 zeta sqrt(m k)."""
+    m = Material(k_n=1000.0, restitution=0.9)
+    m_eff = 2.2e-6
+    c = 2 * m.zeta * math.sqrt(m_eff * m.k_n)
+    assert m.collision_time(m_eff) == pytest.approx(math.pi / math.sqrt(m.k_n / m_eff - (c / (2 * m_eff)) ** 2))
+    assert m.zeta == pytest.approx(-math.log(0.9) / math.sqrt(math.pi**2 + math.log(0.9) ** 2))
+
+
+def test_escaped_particle_stops_with_diagnosis():
+    scene = Scene.from_arrays([[0.0, 0.0, 0.01]], velocities=[[0, 0, 30.0]], radii=R, shell=Shell(0.01, 0.02))
+    sim = Simulator(scene)
+    with pytest.raises(SimulationError, match=r"escaped particle: particle 0 at x=.* left the domain"):
+        sim.step(1000)
+
+
+def test_non_finite_state_stops_with_diagnosis():
+    scene = Scene.from_arrays([[0.0, 0.0, 0.01]], velocities=[[0, 0, 1e38]], radii=R, floor=False,
+                              gravity=(0, 0, 0), domain_lo=(-1, -1, -1), domain_hi=(1, 1, 1))
+    sim = Simulator(scene)
+    with pytest.raises(SimulationError, match="non-finite state: particle 0"):
+        sim.step(3)
+
+
+def test_bad_arrays_are_refused():
+    with pytest.raises(ConfigError, match="non-finite"):
+        Scene.from_arrays([[0, 0, np.nan]])
+    with pytest.raises(ConfigError, match="radius"):
+        Scene.from_arrays([[0, 0, 0]], radii=-1.0)
+
+
+def test_unavailable_arch_is_a_clear_error():
+    pytest.importorskip("taichi")
+    import taichi as ti
+
+    if ti.lang.impl.current_cfg is not None and ti._lib.core.with_cuda():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ConfigError, match="'numerics.arch' = 'cuda': not available"):
+        Simulator(_pair(), arch="cuda")
+
+
+def test_frictionless_scene_keeps_no_history():
+    sim = Simulator(_pair(particle_particle=Material(friction=0.0)))
+    assert not sim.friction and sim.state.xi.shape == (2, 1, 1)
+    assert Simulator(_pair()).state.xi.shape[1] == 2
+
+
+def test_save_and_load_state_continue_bit_for_bit():
+    rng = np.random.default_rng(0)
+    x = np.array([[i * 1.6e-3, j * 1.6e-3, 1e-3 + k * 1.6e-3] for i in range(6) for j in range(6) for k in range(4)])
+    x[:, :2] -= 4e-3
+    scene = Scene.from_arrays(x, rng.normal(0, 0.2, x.shape), radii=R, shell=Shell(0.01, 0.03), rpm=0.0)
+    a = Simulator(scene)
+    a.step(300)
+    arrays, meta = a.save_state()
+    a.step(700)
+    b = Simulator(scene)
+    b.load_state(arrays, meta)
+    b.step(700)
+    assert a.frame().x.tobytes() == b.frame().x.tobytes()
+    assert a.frame().omega.tobytes() == b.frame().omega.tobytes()
+    assert b.t == pytest.approx(a.t) and b.steps == a.steps
+
+
+def test_set_rpm_takes_effect_without_rebuild():
+    sim = Simulator(_pair())
+    sim.set_rpm(60.0)
+    sim.step(10)
+    assert sim.frame().impeller_angle == pytest.approx(2 * math.pi * 10 * sim.dt)
+    with pytest.raises(ValueError, match="finite"):
+        sim.set_rpm(float("inf"))
