@@ -75,7 +75,7 @@ def build_lists(x: ti.template(), radius: ti.template(), grid_lo: ti.template(),
                             nbr[cur, i, count] = j
                         count += 1
         if count > K:
-            ti.atomic_or(status[st.ERROR], st.NEIGHBOUR_OVERFLOW)
+            ti.atomic_or(status[st.FLAGS], st.NEIGHBOUR_OVERFLOW)
             ti.atomic_min(status[st.PARTICLE], i)
         ti.atomic_max(status[st.NEIGHBOURS_NEEDED], count)
         n = ti.min(count, K)
@@ -115,5 +115,5 @@ def brute_force_lists(x: ti.template(), radius: ti.template(), nbr: ti.template(
                     nbr[cur, i, count] = j
                 count += 1
         if count > K:
-            ti.atomic_or(status[st.ERROR], st.NEIGHBOUR_OVERFLOW)
+            ti.atomic_or(status[st.FLAGS], st.NEIGHBOUR_OVERFLOW)
         nbr_n[cur, i] = ti.min(count, K)

@@ -10,6 +10,7 @@ import math
 
 import taichi as ti
 
+from . import status as st
 from .law import spring_dashpot
 
 NONE, BLADE, DISC = 0, 1, 2
@@ -63,7 +64,7 @@ def blade_contact(p, r, angle, lo, tip, half_thick, z0, z1):
 @ti.kernel
 def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius: ti.template(),
                 mass: ti.template(), xi_wall: ti.template(), force: ti.template(), torque: ti.template(),
-                max_overlap: ti.template(),
+                max_overlap: ti.template(), status: ti.template(), overlap_limit: float,
                 k_n: float, zeta_n: float, k_t: float, zeta_t: float, mu: float, dt: float,
                 spin: float, angle: float, shell_radius: float, lid_height: float, disc_radius: float,
                 blade_lo: float, blade_tip: float, blade_half_thick: float, blade_z0: float, blade_z1: float,
@@ -121,3 +122,6 @@ def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
         force[i] += f_i
         torque[i] += t_i
         ti.atomic_max(max_overlap[None], worst)
+        if worst > overlap_limit:
+            ti.atomic_or(status[st.FLAGS], st.OVERLAP)
+            ti.atomic_min(status[st.PARTICLE], i)

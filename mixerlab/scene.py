@@ -91,6 +91,8 @@ class Scene:
     Boundaries: `floor` (plane z = 0), `shell`, `impeller` (Blade, Disc or None). `rpm` and
     `direction` set the impeller's turning rate about +z. `dt` [s] overrides `dt_fraction` of t_c.
     `domain_lo`/`domain_hi` [m] bound the neighbour grid; a particle leaving it stops the run.
+    Guards: a contact overlapping more than `overlap_limit` of the contact diameter, or a particle
+    faster than `speed_limit` [m/s] (None: automatic, see Simulator.speed_limit) stops the run.
     """
 
     x: np.ndarray
@@ -114,6 +116,8 @@ class Scene:
     skin: float = 0.0003
     max_neighbours: int = 0
     reorder_every: int = 25
+    overlap_limit: float = 0.10
+    speed_limit: float | None = None
 
     @classmethod
     def from_arrays(cls, positions, velocities=None, angular_velocities=None, radii=0.00075,

@@ -221,7 +221,8 @@ class Simulator:
                                s.cell_particles, s.nbr, s.nbr_n, s.xi, s.x_ref, s.status, self._cur,
                                self.scene.skin, self.friction)
         status = s.status.to_numpy()
-        if status[st.ERROR] & st.NEIGHBOUR_OVERFLOW:
+        if status[st.FLAGS] & st.NEIGHBOUR_OVERFLOW:
+            s.status[st.FLAGS] = int(status[st.FLAGS]) & ~st.NEIGHBOUR_OVERFLOW
             self._grow(int(status[st.NEIGHBOURS_NEEDED]))
 
     def _grow(self, needed: int) -> None:
@@ -302,10 +303,11 @@ class Simulator:
         md, s, c = self.model, self.state, self.control
         pp, pw = self.scene.particle_particle, self.scene.particle_wall
         contacts.pair_forces(s.x, s.v, s.omega, md.radius, md.mass, s.nbr, s.nbr_n, s.xi, s.force, s.torque,
-                             s.status, s.max_overlap, self._cur, pp.k_n, pp.zeta, pp.k_n * pp.k_t_ratio,
+                             s.status, s.max_overlap, self._cur, self.scene.overlap_limit, pp.k_n, pp.zeta, pp.k_n * pp.k_t_ratio,
                              pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction)
         clock.lap("contacts")
         walls.wall_forces(s.x, s.v, s.omega, md.radius, md.mass, s.xi_wall, s.force, s.torque, s.max_overlap,
+                          s.status, self.scene.overlap_limit,
                           pw.k_n, pw.zeta, pw.k_n * pw.k_t_ratio, pw.zeta * pw.damping_t_ratio, pw.friction,
                           self.dt, c.spin, c.angle, *self._walls)
         clock.lap("walls")
@@ -322,20 +324,21 @@ class Simulator:
         g = sc.gravity
         shell_r = sc.shell.radius if sc.shell is not None else 0.0
         clock = _PhaseClock(timings)
+        speed_limit = self.speed_limit()
         start = time.perf_counter()
         for _ in range(n):
             self._force_pass(clock)
             integrate.integrate(s.x, s.v, s.omega, s.force, s.torque, md.inv_mass, md.inv_inertia, s.x_ref,
                                 s.status, md.domain_lo, md.domain_hi, g[0], g[1], g[2], self.dt, 0.5 * sc.skin,
-                                shell_r, sc.shell is not None)
+                                shell_r, speed_limit, sc.shell is not None)
             c.angle += c.spin * self.dt
             self.steps += 1
             self.t = self.steps * self.dt
-            status = s.status.to_numpy()
+            flags = s.status[st.FLAGS]
             clock.lap("integrate")
-            if status[st.ERROR]:
-                raise SimulationError(self._diagnose(status))
-            if status[st.REBUILD]:
+            if flags & st.ERRORS:
+                raise SimulationError(self._diagnose(s.status.to_numpy(), speed_limit))
+            if flags & st.REBUILD_DUE:
                 self._rebuild()
                 clock.lap("neighbours")
         ti.sync()
@@ -365,19 +368,43 @@ class Simulator:
         order[self._ids] = np.arange(len(self._ids))
         return order
 
-    def _diagnose(self, status: np.ndarray) -> str:
+    def speed_limit(self) -> float:
+        """Speed guard [m/s]: the scene's, else 10 x the largest of the impeller tip speed (at the
+        current rpm), the free-fall speed over the domain height and the fastest initial particle."""
+        if self.scene.speed_limit is not None:
+            return self.scene.speed_limit
+        sc = self.scene
+        lo, hi = self.domain
+        tip = sc.impeller.tip_radius if isinstance(sc.impeller, Blade) else sc.impeller.radius if isinstance(sc.impeller, Disc) else 0.0
+        fall = math.sqrt(2.0 * float(np.linalg.norm(sc.gravity)) * float(hi[2] - lo[2]))
+        initial = float(np.sqrt((sc.v**2).sum(axis=1)).max())
+        return 10.0 * max(abs(self.control.spin) * tip, fall, initial, 0.1)
+
+    def _diagnose(self, status: np.ndarray, speed_limit: float) -> str:
+        flags = int(status[st.FLAGS])
         k = int(status[st.PARTICLE])
         x, v = self.state.x.to_numpy(), self.state.v.to_numpy()
         pid = int(self._ids[k]) if 0 <= k < len(self._ids) else -1
-        where = f"particle {pid} at x={np.array2string(x[k], precision=5)} m, v={np.array2string(v[k], precision=4)} m/s" if pid >= 0 else "a particle"
+        where = (f"particle {pid} at x={np.array2string(x[k], precision=5)} m, v={np.array2string(v[k], precision=4)} m/s"
+                 if pid >= 0 else "a particle")
         when = f"t={self.t:.6g} s (step {self.steps})"
-        if status[st.ERROR] & st.NON_FINITE:
-            return f"non-finite state: {where} at {when}; try a smaller numerics.dt_fraction (dt = {self.dt:.3g} s = t_c/{self.t_c / self.dt:.1f})"
-        if status[st.ERROR] & st.OUTSIDE:
+        steps_per_contact = self.t_c / self.dt
+        if flags & st.NON_FINITE:
+            return (f"non-finite state: {where} at {when}; try a smaller numerics.dt_fraction "
+                    f"(dt = {self.dt:.3g} s = t_c/{steps_per_contact:.1f})")
+        if flags & st.OUTSIDE:
             lo, hi = self.domain
             return (f"escaped particle: {where} left the domain {lo.round(4).tolist()}..{hi.round(4).tolist()} m "
                     f"at {when}; try a smaller dt, a lower rpm or a larger blade clearance")
-        return f"status error {int(status[st.ERROR])} at {when}"
+        if flags & st.OVERLAP:
+            worst = float(self.state.max_overlap[None])
+            return (f"overlap guard: {where} overlaps {100 * worst:.1f} % of its contact diameter "
+                    f"(limit {100 * self.scene.overlap_limit:.0f} %) at {when}; the contacts are too soft for the "
+                    f"load: try a lower rpm, a larger blade clearance or a stiffer k_n with a smaller dt")
+        if flags & st.SPEED:
+            return (f"speed guard: {where} is faster than {speed_limit:.3g} m/s at {when}; "
+                    f"try a smaller dt, a lower rpm or a larger blade clearance")
+        return f"status flags {flags} at {when}"
 
     # ----- control and output -------------------------------------------------------------
     def set_rpm(self, rpm: float) -> None:

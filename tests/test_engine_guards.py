@@ -40,7 +40,7 @@ def test_escaped_particle_stops_with_diagnosis():
 
 
 def test_non_finite_state_stops_with_diagnosis():
-    scene = Scene.from_arrays([[0.0, 0.0, 0.01]], velocities=[[0, 0, 1e38]], radii=R, floor=False,
+    scene = Scene.from_arrays([[0.0, 0.0, 0.01]], velocities=[[0, 0, 1e38]], radii=R, floor=False, speed_limit=math.inf,
                               gravity=(0, 0, 0), domain_lo=(-1, -1, -1), domain_hi=(1, 1, 1))
     sim = Simulator(scene)
     with pytest.raises(SimulationError, match="non-finite state: particle 0"):
@@ -94,3 +94,22 @@ def test_set_rpm_takes_effect_without_rebuild():
     assert sim.frame().impeller_angle == pytest.approx(2 * math.pi * 10 * sim.dt)
     with pytest.raises(ValueError, match="finite"):
         sim.set_rpm(float("inf"))
+
+
+def test_overlap_guard_names_the_particle():
+    """Two spheres driven into each other at 20 m/s with k = 1000 N/m overlap far past 10 % of d."""
+    scene = _pair().replace(v=np.array([[20.0, 0, 0], [-20.0, 0, 0]]), speed_limit=100.0)
+    with pytest.raises(SimulationError, match=r"overlap guard: particle [01] at .* \(limit 10 %\)"):
+        Simulator(scene).step(200)
+
+
+def test_speed_guard_uses_the_impeller_tip_speed():
+    from mixerlab import Blade
+
+    blade = Blade(tip_radius=0.009, height=0.005, thickness=0.002)
+    scene = Scene.from_arrays([[0.005, 0.005, 0.01]], radii=R, shell=Shell(0.01, 0.03), impeller=blade, rpm=100.0)
+    sim = Simulator(scene)
+    fall = math.sqrt(2 * 9.81 * (0.03 + R))
+    assert sim.speed_limit() == pytest.approx(10 * fall)
+    sim.set_rpm(30000.0)
+    assert sim.speed_limit() == pytest.approx(10 * 30000 * 2 * math.pi / 60 * 0.009)
