@@ -64,13 +64,15 @@ def blade_contact(p, r, angle, lo, tip, half_thick, z0, z1):
 @ti.kernel
 def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius: ti.template(),
                 mass: ti.template(), xi_wall: ti.template(), force: ti.template(), torque: ti.template(),
-                max_overlap: ti.template(), status: ti.template(), overlap_limit: float,
-                k_n: float, zeta_n: float, k_t: float, zeta_t: float, mu: float, dt: float,
+                max_overlap: ti.template(), status: ti.template(), impeller_work: ti.template(),
+                overlap_limit: float, k_n: float, zeta_n: float, k_t: float, zeta_t: float, mu: float, dt: float,
                 spin: float, angle: float, shell_radius: float, lid_height: float, disc_radius: float,
                 blade_lo: float, blade_tip: float, blade_half_thick: float, blade_z0: float, blade_z1: float,
                 floor: ti.template(), shell: ti.template(), lid: ti.template(), impeller: ti.template(), plates: ti.template(),
                 full_plates: ti.template(), friction: ti.template()):
-    """Add the wall forces and torques to force/torque (each particle writes only its own)."""
+    """Add the wall forces and torques to force/torque (each particle writes only its own), and the
+    work the impeller does on the particles in this step, sum of F . v_wall dt [J], to impeller_work
+    (a float64 0-d field; a diagnostic only, so its summation order does not matter)."""
     for i in x:
         p = x[i]
         r = radius[i]
@@ -78,6 +80,7 @@ def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
         f_i = ti.Vector([0.0, 0.0, 0.0])
         t_i = ti.Vector([0.0, 0.0, 0.0])
         worst = 0.0
+        power = 0.0
         for slot in ti.static(range(3 + plates)):
             delta = 0.0
             n = ti.Vector([0.0, 0.0, 1.0])
@@ -117,11 +120,16 @@ def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
                     f_i += f
                     t_i -= r * n.cross(f)
                     worst = ti.max(worst, delta / (2.0 * r))
+                    if ti.static(impeller != NONE):
+                        power += f.dot(wall_v)
                 elif ti.static(friction):
                     xi_wall[i, slot] = ti.Vector([0.0, 0.0, 0.0])
         force[i] += f_i
         torque[i] += t_i
         ti.atomic_max(max_overlap[None], worst)
+        if ti.static(impeller != NONE):
+            if power != 0.0:
+                ti.atomic_add(impeller_work[None], ti.cast(power * dt, ti.f64))
         if worst > overlap_limit:
             ti.atomic_or(status[st.FLAGS], st.OVERLAP)
             ti.atomic_min(status[st.PARTICLE], i)

@@ -17,7 +17,7 @@ import numpy as np
 import taichi as ti
 
 from . import runtime
-from .config import Config
+from .config import Config, ConfigError
 from .frame import Frame
 from .kernels import contacts, integrate, neighbours, walls
 from .kernels import status as st
@@ -43,10 +43,13 @@ def neighbour_slots(radius: np.ndarray, skin: float) -> int:
     return max(8, math.ceil(PACKING_LIMIT * shell / r0**3))
 
 
-def _field(fb: ti.FieldsBuilder, dtype, shape, vector: int = 0):
+def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
+    """A field placed in `fb` (freed with it); shape () is a 0-d field."""
     f = ti.Vector.field(vector, dtype) if vector else ti.field(dtype)
-    axes = {1: ti.i, 2: ti.ij, 3: ti.ijk}[len(shape)]
-    fb.dense(axes, shape).place(f)
+    if shape:
+        fb.dense({1: ti.i, 2: ti.ij, 3: ti.ijk}[len(shape)], shape).place(f)
+    else:
+        fb.place(f)
     return f
 
 
@@ -61,17 +64,18 @@ class Model:
         self.inv_mass = _field(fb, fp, (n,))
         self.inv_inertia = _field(fb, fp, (n,))
         self.grid_lo = _field(fb, fp, (3,))
-        self.grid_inv = ti.field(fp, shape=())
+        self.grid_inv = _field(fb, fp)
         self.grid_dims = _field(fb, ti.i32, (3,))
-        self.domain_lo = ti.Vector.field(3, fp, shape=())
-        self.domain_hi = ti.Vector.field(3, fp, shape=())
+        self.domain_lo = _field(fb, fp, (), 3)
+        self.domain_hi = _field(fb, fp, (), 3)
 
 
 class State:
     """Changes every step. x, v, omega, force, torque (N, 3) [m, m/s, rad/s, N, N m];
     x_ref (N, 3) positions at the last rebuild; neighbour lists nbr (2, N, K), nbr_n (2, N) and their
     tangential springs xi (2, N, K, 3) [m] (double-buffered); xi_wall (N, W, 3) [m] per wall slot;
-    cell list arrays; status (STATUS_SIZE,) int32; max_overlap (0-d) overlap / contact diameter."""
+    cell list arrays; status (STATUS_SIZE,) int32; max_overlap (0-d) overlap / contact diameter;
+    impeller_work (0-d, float64) work done by the impeller on the particles since the start [J]."""
 
     def __init__(self, fb: ti.FieldsBuilder, n: int, slots: int, wall_slots: int, cells: int, friction: bool, fp):
         for name in ("x", "v", "omega", "force", "torque", "x_ref"):
@@ -87,7 +91,8 @@ class State:
         self.cell_fill = _field(fb, ti.i32, (cells,))
         self.cell_start = _field(fb, ti.i32, (cells + 1,))
         self.status = _field(fb, ti.i32, (st.STATUS_SIZE,))
-        self.max_overlap = ti.field(fp, shape=())
+        self.max_overlap = _field(fb, fp)
+        self.impeller_work = _field(fb, ti.f64)
         self.slots = slots
 
 
@@ -158,6 +163,23 @@ class Simulator:
         self._load_state(scene.x, scene.v, scene.omega)
         self._reorder()
         self._rebuild()
+        self._refuse_overlapping_start()
+
+    def _refuse_overlapping_start(self) -> None:
+        """A start with pairs overlapping beyond the overlap guard would explode: refuse it."""
+        frame = self.frame()
+        rows = self.neighbour_rows()
+        i = np.repeat(np.arange(len(rows)), [len(r) for r in rows])
+        if len(i) == 0:
+            return
+        j = np.concatenate(rows)
+        reach = frame.radius[i] + frame.radius[j]
+        ratio = (reach - np.linalg.norm(frame.x[i] - frame.x[j], axis=1)) / reach
+        k = int(np.argmax(ratio))
+        if ratio[k] > self.scene.overlap_limit:
+            raise ConfigError(
+                f"scene: particles {i[k]} and {j[k]} overlap {100 * ratio[k]:.1f} % of their contact diameter at the "
+                f"start (limit {100 * self.scene.overlap_limit:.0f} %, scene.overlap_limit): give a non-overlapping packing")
 
     # ----- build ---------------------------------------------------------------------------
     def _grid(self, scene: Scene) -> None:
@@ -268,12 +290,15 @@ class Simulator:
 
     def _state_arrays(self) -> dict:
         s = self.state
-        return {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall")}
+        arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall")}
+        arrays["impeller_work"] = np.array(s.impeller_work[None])
+        return arrays
 
     def _restore(self, saved: dict) -> None:
         s = self.state
         for name in ("x", "v", "omega", "x_ref", "nbr_n", "xi_wall"):
             getattr(s, name).from_numpy(saved[name])
+        s.impeller_work[None] = float(saved.get("impeller_work", 0.0))
         k = min(saved["nbr"].shape[2], s.slots)
         nbr = np.zeros(s.nbr.shape, np.int32)
         nbr[:, :, :k] = saved["nbr"][:, :, :k]
@@ -307,7 +332,7 @@ class Simulator:
                              pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction)
         clock.lap("contacts")
         walls.wall_forces(s.x, s.v, s.omega, md.radius, md.mass, s.xi_wall, s.force, s.torque, s.max_overlap,
-                          s.status, self.scene.overlap_limit,
+                          s.status, s.impeller_work, self.scene.overlap_limit,
                           pw.k_n, pw.zeta, pw.k_n * pw.k_t_ratio, pw.zeta * pw.damping_t_ratio, pw.friction,
                           self.dt, c.spin, c.angle, *self._walls)
         clock.lap("walls")
@@ -426,15 +451,19 @@ class Simulator:
                      impeller_angle=self.control.angle, rpm=self.control.rpm)
 
     def diagnostics(self) -> dict:
-        """kinetic_energy [J] (translational + rotational), max_overlap (over contact diameter),
+        """kinetic_energy [J] (translational + rotational), potential_energy [J] (gravity, zero at
+        the origin), impeller_work [J] (done on the particles since the start), max_overlap (over contact diameter),
         contacts (particle pairs touching), dt_over_tc, steps_per_second (wall clock of step())."""
         s = self.state
         m = self.scene.mass[self._ids]
         r = self.scene.radius[self._ids]
         v, w = s.v.to_numpy().astype(np.float64), s.omega.to_numpy().astype(np.float64)
         ke = 0.5 * float(np.sum(m * np.sum(v * v, axis=1))) + 0.5 * float(np.sum(0.4 * m * r * r * np.sum(w * w, axis=1)))
+        pe = -float(np.sum(m * (s.x.to_numpy().astype(np.float64) @ np.asarray(self.scene.gravity, float))))
         return {
             "kinetic_energy": ke,
+            "potential_energy": pe,
+            "impeller_work": float(s.impeller_work[None]),
             "max_overlap": float(s.max_overlap[None]),
             "contacts": int(s.status[st.CONTACTS]) // 2,
             "dt_over_tc": self.dt / self.t_c,

@@ -113,3 +113,42 @@ def test_speed_guard_uses_the_impeller_tip_speed():
     assert sim.speed_limit() == pytest.approx(10 * fall)
     sim.set_rpm(30000.0)
     assert sim.speed_limit() == pytest.approx(10 * 30000 * 2 * math.pi / 60 * 0.009)
+
+
+def test_overlapping_start_is_refused():
+    x = [[0, 0, 0.01], [1.2 * R, 0, 0.01]]  # overlap 40 % of d
+    with pytest.raises(ConfigError, match=r"particles 0 and 1 overlap 40\.0 % .* at the start"):
+        Simulator(Scene.from_arrays(x, radii=R, floor=False, gravity=(0, 0, 0)))
+
+
+def test_energy_budget_flags_a_gain_without_input():
+    from mixerlab.guards import EnergyBudget
+
+    sim = Simulator(_pair(particle_particle=Material(restitution=0.9, friction=0.0)))
+    budget = EnergyBudget(sim)
+    sim.step(50)
+    budget.check()  # the collision dissipated energy: fine
+    gain, _ = budget.excess()
+    assert gain < 0
+    sim.state.v.from_numpy(sim.state.v.to_numpy() * 2)  # inject energy from nowhere
+    with pytest.raises(SimulationError, match="energy guard: mechanical energy rose"):
+        budget.check()
+
+
+def test_impeller_work_accounts_for_energy_gain():
+    """A blade accelerating a bed: kinetic + potential energy gained never exceeds the impeller's work."""
+    from mixerlab.config import Config, ParticlesConfig, ShellConfig
+    from mixerlab.guards import EnergyBudget
+
+    config = Config(shell=ShellConfig(radius_m=0.01, height_m=0.03), particles=ParticlesConfig(count=300, bed_depth_m=0.005))
+    sim = Simulator(Scene.from_config(config).replace(rpm=0.0))
+    sim.step(3000)  # settle a little
+    budget = EnergyBudget(sim)
+    sim.set_rpm(300.0)
+    for _ in range(10):
+        sim.step(300)
+        budget.check()
+    d = sim.diagnostics()
+    assert d["impeller_work"] - budget.w0 > 0  # the blade did work on the bed
+    gain, allowance = budget.excess()
+    assert gain < allowance
