@@ -3,7 +3,8 @@ its own force and torque (no atomics on floats, so runs are bit-identical at any
 
 Per particle fields: x, v, omega (N, 3) [m, m/s, rad/s]; radius (N,) [m]; mass (N,) [kg];
 force, torque (N, 3) [N, N m] (overwritten). Lists as in neighbours.py; status as in status.py;
-max_overlap (0-d) largest overlap / (r_i + r_j) of the pass; above overlap_limit it flags OVERLAP.
+max_overlap (0-d) running maximum of overlap / (r_i + r_j) (the host resets it); a contact beyond
+overlap_limit flags OVERLAP.
 """
 import taichi as ti
 
@@ -16,10 +17,9 @@ def pair_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
                 mass: ti.template(), nbr: ti.template(), nbr_n: ti.template(), xi: ti.template(),
                 force: ti.template(), torque: ti.template(), status: ti.template(),
                 max_overlap: ti.template(), cur: int, overlap_limit: float, k_n: float, zeta_n: float, k_t: float,
-                zeta_t: float, mu: float, dt: float, friction: ti.template()):
+                zeta_t: float, mu: float, dt: float, friction: ti.template(), guards: ti.template()):
     """Force and torque on each particle from its touching neighbours; opened contacts drop xi."""
     status[st.CONTACTS] = 0
-    max_overlap[None] = 0.0
     for i in x:
         f_i = ti.Vector([0.0, 0.0, 0.0])
         t_i = ti.Vector([0.0, 0.0, 0.0])
@@ -54,6 +54,7 @@ def pair_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
         torque[i] = t_i
         ti.atomic_max(max_overlap[None], worst)
         ti.atomic_add(status[st.CONTACTS], touching)
-        if worst > overlap_limit:
-            ti.atomic_or(status[st.FLAGS], st.OVERLAP)
-            ti.atomic_min(status[st.PARTICLE], i)
+        if ti.static(guards):
+            if worst > overlap_limit:
+                ti.atomic_or(status[st.FLAGS], st.OVERLAP)
+                ti.atomic_min(status[st.PARTICLE], i)

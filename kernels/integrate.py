@@ -15,9 +15,9 @@ def integrate(x: ti.template(), v: ti.template(), omega: ti.template(), force: t
               torque: ti.template(), inv_mass: ti.template(), inv_inertia: ti.template(),
               x_ref: ti.template(), status: ti.template(), domain_lo: ti.template(), domain_hi: ti.template(),
               gx: float, gy: float, gz: float, dt: float, half_skin: float, shell_radius: float,
-              speed_limit: float, shell: ti.template()):
+              speed_limit: float, shell: ti.template(), guards: ti.template()):
     """Advance every particle by dt and flag: NaN/inf, leaving the domain or the shell, a speed
-    above speed_limit [m/s], and a neighbour rebuild due."""
+    above speed_limit [m/s] (those only with `guards`), and a neighbour rebuild due."""
     status[st.FLAGS] = status[st.FLAGS] & ~st.REBUILD_DUE
     g = ti.Vector([gx, gy, gz])
     for i in x:
@@ -29,17 +29,18 @@ def integrate(x: ti.template(), v: ti.template(), omega: ti.template(), force: t
         x[i] = p
         if (p - x_ref[i]).norm_sqr() > half_skin * half_skin:
             ti.atomic_or(status[st.FLAGS], st.REBUILD_DUE)
-        finite = not (ti.math.isnan(p).any() or ti.math.isinf(p).any() or ti.math.isnan(v_i).any()
-                      or ti.math.isinf(v_i).any() or ti.math.isnan(w_i).any() or ti.math.isinf(w_i).any())
-        inside = (p >= domain_lo[None]).all() and (p <= domain_hi[None]).all()
-        if ti.static(shell):
-            inside = inside and p[0] * p[0] + p[1] * p[1] <= shell_radius * shell_radius
-        if not finite:
-            ti.atomic_or(status[st.FLAGS], st.NON_FINITE)
-            ti.atomic_min(status[st.PARTICLE], i)
-        elif not inside:
-            ti.atomic_or(status[st.FLAGS], st.OUTSIDE)
-            ti.atomic_min(status[st.PARTICLE], i)
-        elif v_i.norm_sqr() > speed_limit * speed_limit:
-            ti.atomic_or(status[st.FLAGS], st.SPEED)
-            ti.atomic_min(status[st.PARTICLE], i)
+        if ti.static(guards):
+            finite = not (ti.math.isnan(p).any() or ti.math.isinf(p).any() or ti.math.isnan(v_i).any()
+                          or ti.math.isinf(v_i).any() or ti.math.isnan(w_i).any() or ti.math.isinf(w_i).any())
+            inside = (p >= domain_lo[None]).all() and (p <= domain_hi[None]).all()
+            if ti.static(shell):
+                inside = inside and p[0] * p[0] + p[1] * p[1] <= shell_radius * shell_radius
+            if not finite:
+                ti.atomic_or(status[st.FLAGS], st.NON_FINITE)
+                ti.atomic_min(status[st.PARTICLE], i)
+            elif not inside:
+                ti.atomic_or(status[st.FLAGS], st.OUTSIDE)
+                ti.atomic_min(status[st.PARTICLE], i)
+            elif v_i.norm_sqr() > speed_limit * speed_limit:
+                ti.atomic_or(status[st.FLAGS], st.SPEED)
+                ti.atomic_min(status[st.PARTICLE], i)

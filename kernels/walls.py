@@ -69,7 +69,7 @@ def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
                 spin: float, angle: float, shell_radius: float, lid_height: float, disc_radius: float,
                 blade_lo: float, blade_tip: float, blade_half_thick: float, blade_z0: float, blade_z1: float,
                 floor: ti.template(), shell: ti.template(), lid: ti.template(), impeller: ti.template(), plates: ti.template(),
-                full_plates: ti.template(), friction: ti.template()):
+                full_plates: ti.template(), friction: ti.template(), guards: ti.template()):
     """Add the wall forces and torques to force/torque (each particle writes only its own), and the
     work the impeller does on the particles in this step, sum of F . v_wall dt [J], to impeller_work
     (a float64 0-d field; a diagnostic only, so its summation order does not matter)."""
@@ -130,6 +130,7 @@ def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius
         if ti.static(impeller != NONE):
             if power != 0.0:
                 ti.atomic_add(impeller_work[None], ti.cast(power * dt, ti.f64))
-        if worst > overlap_limit:
-            ti.atomic_or(status[st.FLAGS], st.OVERLAP)
-            ti.atomic_min(status[st.PARTICLE], i)
+        if ti.static(guards):
+            if worst > overlap_limit:
+                ti.atomic_or(status[st.FLAGS], st.OVERLAP)
+                ti.atomic_min(status[st.PARTICLE], i)

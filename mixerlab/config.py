@@ -64,13 +64,18 @@ class ImpellerConfig:
 
 @dataclass(frozen=True)
 class ParticlesConfig:
-    """Near mono-size spheres, diameters uniform in [diameter_min_m, diameter_max_m]."""
+    """Near mono-size spheres, diameters uniform in [diameter_min_m, diameter_max_m].
+
+    count 0 means from bed_depth_m; fill_spacing is the fill lattice pitch in units of d_max
+    (at least 1.0 + 2 x 0.05 jitter, so that no two particles overlap).
+    """
 
     diameter_min_m: float = 0.00145
     diameter_max_m: float = 0.00155
     density_kg_m3: float = 2500.0
     bed_depth_m: float = 0.025
     count: int = 0
+    fill_spacing: float = 1.10
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,18 @@ class NumericsConfig:
 
 
 @dataclass(frozen=True)
+class GuardsConfig:
+    """Stability guards: stop with a diagnosis when a contact overlaps more than
+    max_overlap_fraction of its diameter, a particle is faster than max_speed_m_s (0 = 10 x the
+    largest of tip speed, free-fall speed and initial speed), or the mechanical energy rises more than
+    energy_tolerance (relative) above the impeller's work."""
+
+    max_overlap_fraction: float = 0.10
+    max_speed_m_s: float = 0.0
+    energy_tolerance: float = 0.05
+
+
+@dataclass(frozen=True)
 class ProtocolConfig:
     """The paper's protocol: fill, settle, spin up, recolour, run."""
 
@@ -145,6 +162,7 @@ class Config:
     particles: ParticlesConfig = field(default_factory=ParticlesConfig)
     material: MaterialsConfig = field(default_factory=MaterialsConfig)
     numerics: NumericsConfig = field(default_factory=NumericsConfig)
+    guards: GuardsConfig = field(default_factory=GuardsConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
 
@@ -281,6 +299,12 @@ def validate(c: Config) -> None:
     _require(p.bed_depth_m < s.height_m, "particles.bed_depth_m", p.bed_depth_m,
              f"the bed must be shallower than the shell (shell.height_m = {s.height_m:g})")
     _require(p.count >= 0, "particles.count", p.count, "must be >= 0 (0 = from bed_depth_m)")
+    _require(math.isfinite(p.fill_spacing) and p.fill_spacing >= 1.1, "particles.fill_spacing", p.fill_spacing,
+             "must be >= 1.1 (pitch in d_max; smaller would overlap particles at the fill)")
+    g = c.guards
+    _require(0 < g.max_overlap_fraction <= 0.5, "guards.max_overlap_fraction", g.max_overlap_fraction, "must be in (0, 0.5]")
+    _non_negative(g, "guards.", "max_speed_m_s")
+    _positive(g, "guards.", "energy_tolerance")
     for kind in ("particle_particle", "particle_wall"):
         m = getattr(c.material, kind)
         prefix = f"material.{kind}."

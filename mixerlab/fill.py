@@ -1,6 +1,6 @@
 """Fill: non-overlapping random insertion of near mono-size spheres into the shell.
 
-Particles go on a loose square lattice (spacing 1.1 d_max) inside the shell, each jittered at
+Particles go on a loose square lattice (pitch particles.fill_spacing, 1.1 d_max by default) inside the shell, each jittered at
 random by up to 0.05 d_max per axis, so no two overlap, and none touches the floor, the shell or
 the blade at angle 0. The count comes from the target bed depth at an assumed settled solids
 fraction of 0.60 (random packing of frictional spheres); the settle stage measures the real one.
@@ -14,7 +14,6 @@ import numpy as np
 from .config import Config, ConfigError
 
 SETTLED_SOLIDS_FRACTION = 0.60
-LATTICE_SPACING = 1.10  # in units of d_max
 JITTER = 0.05  # in units of d_max, per axis: spacing - 2 * jitter >= d_max, so no overlap
 
 
@@ -33,7 +32,7 @@ def lattice_sites(config: Config) -> np.ndarray:
     """Candidate centres [m] (M, 3), bottom layer first, clear of floor, shell and blade at angle 0."""
     p, s, imp = config.particles, config.shell, config.impeller
     d = p.diameter_max_m
-    a = LATTICE_SPACING * d
+    a = p.fill_spacing * d
     r_fit = s.radius_m - 0.5 * a
     n_side = int(r_fit // a)
     g = np.arange(-n_side, n_side + 1) * a

@@ -92,7 +92,8 @@ class Scene:
     `direction` set the impeller's turning rate about +z. `dt` [s] overrides `dt_fraction` of t_c.
     `domain_lo`/`domain_hi` [m] bound the neighbour grid; a particle leaving it stops the run.
     Guards: a contact overlapping more than `overlap_limit` of the contact diameter, or a particle
-    faster than `speed_limit` [m/s] (None: automatic, see Simulator.speed_limit) stops the run.
+    faster than `speed_limit` [m/s] (None: automatic, see Simulator.speed_limit) stops the run;
+    so do NaN and escaped particles. `guards=False` compiles these checks out (for measuring their cost).
     """
 
     x: np.ndarray
@@ -118,6 +119,7 @@ class Scene:
     reorder_every: int = 25
     overlap_limit: float = 0.10
     speed_limit: float | None = None
+    guards: bool = True
 
     @classmethod
     def from_arrays(cls, positions, velocities=None, angular_velocities=None, radii=0.00075,
@@ -165,6 +167,7 @@ class Scene:
             particle_wall=Material.from_config(config.material.particle_wall),
             gravity=(0.0, 0.0, -config.gravity_m_s2), dt_fraction=num.dt_fraction,
             skin=num.skin_m, max_neighbours=num.max_neighbours, reorder_every=num.reorder_every,
+            overlap_limit=config.guards.max_overlap_fraction, speed_limit=config.guards.max_speed_m_s or None,
         )
 
     @property

@@ -320,7 +320,7 @@ class Simulator:
                 blade.floor_clearance, blade.floor_clearance + blade.height,
                 sc.floor, sc.shell is not None, lid,
                 walls.BLADE if isinstance(imp, Blade) else walls.DISC if isinstance(imp, Disc) else walls.NONE,
-                self.plates, blade.full_plates, self.friction)
+                self.plates, blade.full_plates, self.friction, sc.guards)
 
     def _force_pass(self, clock: "_PhaseClock | None" = None) -> None:
         """Particle-particle then wall forces and torques into state.force / state.torque."""
@@ -329,7 +329,7 @@ class Simulator:
         pp, pw = self.scene.particle_particle, self.scene.particle_wall
         contacts.pair_forces(s.x, s.v, s.omega, md.radius, md.mass, s.nbr, s.nbr_n, s.xi, s.force, s.torque,
                              s.status, s.max_overlap, self._cur, self.scene.overlap_limit, pp.k_n, pp.zeta, pp.k_n * pp.k_t_ratio,
-                             pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction)
+                             pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction, self.scene.guards)
         clock.lap("contacts")
         walls.wall_forces(s.x, s.v, s.omega, md.radius, md.mass, s.xi_wall, s.force, s.torque, s.max_overlap,
                           s.status, s.impeller_work, self.scene.overlap_limit,
@@ -355,7 +355,7 @@ class Simulator:
             self._force_pass(clock)
             integrate.integrate(s.x, s.v, s.omega, s.force, s.torque, md.inv_mass, md.inv_inertia, s.x_ref,
                                 s.status, md.domain_lo, md.domain_hi, g[0], g[1], g[2], self.dt, 0.5 * sc.skin,
-                                shell_r, speed_limit, sc.shell is not None)
+                                shell_r, speed_limit, sc.shell is not None, sc.guards)
             c.angle += c.spin * self.dt
             self.steps += 1
             self.t = self.steps * self.dt
@@ -452,7 +452,8 @@ class Simulator:
 
     def diagnostics(self) -> dict:
         """kinetic_energy [J] (translational + rotational), potential_energy [J] (gravity, zero at
-        the origin), impeller_work [J] (done on the particles since the start), max_overlap (over contact diameter),
+        the origin), impeller_work [J] (done on the particles since the start), max_overlap (largest
+        overlap / contact diameter since the previous call),
         contacts (particle pairs touching), dt_over_tc, steps_per_second (wall clock of step())."""
         s = self.state
         m = self.scene.mass[self._ids]
@@ -464,13 +465,18 @@ class Simulator:
             "kinetic_energy": ke,
             "potential_energy": pe,
             "impeller_work": float(s.impeller_work[None]),
-            "max_overlap": float(s.max_overlap[None]),
+            "max_overlap": self._take_max_overlap(),
             "contacts": int(s.status[st.CONTACTS]) // 2,
             "dt_over_tc": self.dt / self.t_c,
             "steps_per_second": self._wall_steps / self._wall_seconds if self._wall_seconds > 0 else 0.0,
             "neighbour_slots": s.slots,
             "rebuilds": self._rebuilds,
         }
+
+    def _take_max_overlap(self) -> float:
+        worst = float(self.state.max_overlap[None])
+        self.state.max_overlap[None] = 0.0
+        return worst
 
     def save_state(self) -> tuple[dict, dict]:
         """Everything needed to continue this trajectory bit for bit: (arrays, meta).
