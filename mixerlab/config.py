@@ -254,6 +254,26 @@ ARCHES = ("cpu", "cuda", "vulkan", "metal")
 MAX_DT_FRACTION = 1.0 / 8.0
 
 
+def damping_ratio(restitution: float) -> float:
+    """Normal damping ratio zeta = -ln e / sqrt(pi^2 + ln^2 e) of a linear spring-dashpot."""
+    ln_e = math.log(restitution)
+    return -ln_e / math.sqrt(math.pi**2 + ln_e**2)
+
+
+def collision_time(k_n: float, restitution: float, m_eff: float) -> float:
+    """Duration t_c = pi / sqrt(k/m - (c/2m)^2) [s] of a normal impact, c = 2 zeta sqrt(m k)."""
+    c = 2.0 * damping_ratio(restitution) * math.sqrt(m_eff * k_n)
+    return math.pi / math.sqrt(k_n / m_eff - (c / (2.0 * m_eff)) ** 2)
+
+
+def smallest_collision_time(c: "Config") -> float:
+    """t_c [s] of the lightest pair (two smallest spheres, or one on a wall)."""
+    m_min = c.particles.density_kg_m3 * math.pi / 6.0 * c.particles.diameter_min_m**3
+    pp, pw = c.material.particle_particle, c.material.particle_wall
+    return min(collision_time(pp.stiffness_n_N_m, pp.restitution, 0.5 * m_min),
+               collision_time(pw.stiffness_n_N_m, pw.restitution, m_min))
+
+
 def _require(ok: bool, key: str, value, allowed: str) -> None:
     if not ok:
         raise ConfigError(f"'{key}' = {value!r}: {allowed}")
@@ -311,8 +331,11 @@ def validate(c: Config) -> None:
         _positive(m, prefix, "stiffness_n_N_m", "stiffness_t_ratio")
         _non_negative(m, prefix, "friction", "damping_t_ratio")
         _require(0 < m.restitution <= 1, prefix + "restitution", m.restitution, "must be in (0, 1]")
-    _require(0 < num.dt_fraction <= MAX_DT_FRACTION, "numerics.dt_fraction", num.dt_fraction,
-             f"must be in (0, {MAX_DT_FRACTION}] of the collision time t_c")
+    if not 0 < num.dt_fraction <= MAX_DT_FRACTION:
+        t_c = smallest_collision_time(c)
+        raise ConfigError(f"'numerics.dt_fraction' = {num.dt_fraction!r} asks for dt = {num.dt_fraction * t_c:.4g} s: "
+                          f"must be in (0, 1/8] of the collision time t_c = {t_c:.4g} s of the smallest pair, "
+                          f"i.e. dt <= {MAX_DT_FRACTION * t_c:.4g} s")
     _require(num.precision in PRECISIONS, "numerics.precision", num.precision, f"allowed: {', '.join(PRECISIONS)}")
     _require(num.arch in ARCHES, "numerics.arch", num.arch, f"allowed: {', '.join(ARCHES)}")
     _require(num.threads >= 0, "numerics.threads", num.threads, "must be >= 0 (0 = all cores)")

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import MAX_DT_FRACTION, Config, ConfigError, MaterialConfig
+from .config import MAX_DT_FRACTION, Config, ConfigError, MaterialConfig, collision_time, damping_ratio
 
 
 @dataclass(frozen=True)
@@ -34,13 +34,11 @@ class Material:
     @property
     def zeta(self) -> float:
         """Normal damping ratio zeta = -ln e / sqrt(pi^2 + ln^2 e)."""
-        ln_e = math.log(self.restitution)
-        return -ln_e / math.sqrt(math.pi**2 + ln_e**2)
+        return damping_ratio(self.restitution)
 
     def collision_time(self, m_eff: float) -> float:
-        """Duration t_c = pi / sqrt(k/m - (c/2m)^2) [s] of a normal impact with effective mass m_eff [kg]."""
-        c = 2.0 * self.zeta * math.sqrt(m_eff * self.k_n)
-        return math.pi / math.sqrt(self.k_n / m_eff - (c / (2.0 * m_eff)) ** 2)
+        """Duration t_c [s] of a normal impact with effective mass m_eff [kg]."""
+        return collision_time(self.k_n, self.restitution, m_eff)
 
 
 @dataclass(frozen=True)
