@@ -393,6 +393,25 @@ class Simulator:
         order[self._ids] = np.arange(len(self._ids))
         return order
 
+    def _overlap_partner(self, k: int, x: np.ndarray) -> str:
+        """What slot-k particle overlaps most: a neighbour, the floor, the shell, the lid, else the blade."""
+        r = self.scene.radius[self._ids]
+        nbr = self.state.nbr.to_numpy()[self._cur, k, :self.state.nbr_n.to_numpy()[self._cur, k]]
+        reach = r[k] + r[nbr]
+        pair = (reach - np.linalg.norm(x[nbr] - x[k], axis=1)) / reach if len(nbr) else np.zeros(0)
+        sc, d = self.scene, 2 * r[k]
+        candidates = {"the floor": (r[k] - x[k, 2]) / d if sc.floor else -1.0}
+        if sc.shell is not None:
+            candidates["the shell"] = (np.hypot(x[k, 0], x[k, 1]) + r[k] - sc.shell.radius) / d
+            if sc.shell.lid:
+                candidates["the lid"] = (x[k, 2] + r[k] - sc.shell.height) / d
+        if len(pair):
+            candidates[f"particle {int(self._ids[nbr[np.argmax(pair)]])}"] = float(pair.max())
+        name, value = max(candidates.items(), key=lambda kv: kv[1])
+        if value < 0.5 * self.scene.overlap_limit and isinstance(sc.impeller, Blade):
+            return "the blade"
+        return name
+
     def speed_limit(self) -> float:
         """Speed guard [m/s]: the scene's, else 10 x the largest of the impeller tip speed (at the
         current rpm), the free-fall speed over the domain height and the fastest initial particle."""
@@ -423,7 +442,7 @@ class Simulator:
                     f"at {when}; try a smaller dt, a lower rpm or a larger blade clearance")
         if flags & st.OVERLAP:
             worst = float(self.state.max_overlap[None])
-            return (f"overlap guard: {where} overlaps {100 * worst:.1f} % of its contact diameter "
+            return (f"overlap guard: {where} overlaps {self._overlap_partner(k, x)} by {100 * worst:.1f} % of the contact diameter "
                     f"(limit {100 * self.scene.overlap_limit:.0f} %) at {when}; the contacts are too soft for the "
                     f"load: try a lower rpm, a larger blade clearance or a stiffer k_n with a smaller dt")
         if flags & st.SPEED:

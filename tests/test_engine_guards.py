@@ -99,7 +99,7 @@ def test_set_rpm_takes_effect_without_rebuild():
 def test_overlap_guard_names_the_particle():
     """Two spheres driven into each other at 20 m/s with k = 1000 N/m overlap far past 10 % of d."""
     scene = _pair().replace(v=np.array([[20.0, 0, 0], [-20.0, 0, 0]]), speed_limit=100.0)
-    with pytest.raises(SimulationError, match=r"overlap guard: particle [01] at .* \(limit 10 %\)"):
+    with pytest.raises(SimulationError, match=r"overlap guard: particle [01] at .* overlaps particle [01] by .* \(limit 10 %\)"):
         Simulator(scene).step(200)
 
 
