@@ -166,20 +166,23 @@ class Simulator:
         self._refuse_overlapping_start()
 
     def _refuse_overlapping_start(self) -> None:
-        """A start with pairs overlapping beyond the overlap guard would explode: refuse it."""
-        frame = self.frame()
-        rows = self.neighbour_rows()
-        i = np.repeat(np.arange(len(rows)), [len(r) for r in rows])
-        if len(i) == 0:
-            return
-        j = np.concatenate(rows)
-        reach = frame.radius[i] + frame.radius[j]
-        ratio = (reach - np.linalg.norm(frame.x[i] - frame.x[j], axis=1)) / reach
-        k = int(np.argmax(ratio))
-        if ratio[k] > self.scene.overlap_limit:
+        """A start overlapping beyond the overlap guard (with a particle or a wall) would explode,
+        since the springs release the stored energy at once: refuse it. The probing force pass
+        leaves no trace (history, work and flags are cleared)."""
+        s = self.state
+        self._force_pass()
+        worst = self._take_max_overlap()
+        k = int(s.status[st.PARTICLE])
+        for history in (s.xi, s.xi_wall):
+            history.fill(0)
+        s.impeller_work[None] = 0.0
+        s.status[st.FLAGS] = 0
+        s.status[st.PARTICLE] = st.NO_PARTICLE
+        if worst > self.scene.overlap_limit:
+            partner = self._overlap_partner(k, s.x.to_numpy())
             raise ConfigError(
-                f"scene: particles {i[k]} and {j[k]} overlap {100 * ratio[k]:.1f} % of their contact diameter at the "
-                f"start (limit {100 * self.scene.overlap_limit:.0f} %, scene.overlap_limit): give a non-overlapping packing")
+                f"scene: particle {int(self._ids[k])} overlaps {partner} by {100 * worst:.1f} % of the contact diameter "
+                f"at the start (limit {100 * self.scene.overlap_limit:.0f} %, overlap_limit): give a non-overlapping packing")
 
     # ----- build ---------------------------------------------------------------------------
     def _grid(self, scene: Scene) -> None:

@@ -117,7 +117,7 @@ def test_speed_guard_uses_the_impeller_tip_speed():
 
 def test_overlapping_start_is_refused():
     x = [[0, 0, 0.01], [1.2 * R, 0, 0.01]]  # overlap 40 % of d
-    with pytest.raises(ConfigError, match=r"particles 0 and 1 overlap 40\.0 % .* at the start"):
+    with pytest.raises(ConfigError, match=r"particle [01] overlaps particle [01] by 40\.0 % .* at the start"):
         Simulator(Scene.from_arrays(x, radii=R, floor=False, gravity=(0, 0, 0)))
 
 
@@ -152,3 +152,14 @@ def test_impeller_work_accounts_for_energy_gain():
     assert d["impeller_work"] - budget.w0 > 0  # the blade did work on the bed
     gain, allowance = budget.excess()
     assert gain < allowance
+
+
+def test_start_overlapping_a_wall_is_refused():
+    from mixerlab import Blade
+
+    blade = Blade(arms=2, tip_radius=0.012, height=0.004, thickness=0.002)
+    x = [[-0.0014, 0.0004, 0.004 + 0.7 * R]]  # 0.3 R into the blade top face: 15 % of d
+    with pytest.raises(ConfigError, match=r"particle 0 overlaps the blade by 15\.0 % .* at the start"):
+        Simulator(Scene.from_arrays(x, radii=R, shell=Shell(0.015, 0.03), impeller=blade))
+    with pytest.raises(ConfigError, match=r"particle 0 overlaps the floor by 20\.0 %"):
+        Simulator(Scene.from_arrays([[0, 0, 0.6 * R]], radii=R))
