@@ -8,8 +8,6 @@ from .kinematics import (
     centroid_radius_in_diameters,
     centroids,
     knight_omega,
-    rad_s_to_rpm,
-    rpm_to_rad_s,
 )
 from .labels import annulus_labels, layer_labels, quadrant_labels
 from .mixing import (
@@ -21,6 +19,7 @@ from .mixing import (
     segregated_cov,
 )
 from .signals import as_impeller_multiple, dominant_frequency
+from ..units import rad_s_to_rpm, rpm_to_rad_s
 
 __all__ = [
     "MixingState",

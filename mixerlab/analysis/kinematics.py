@@ -68,12 +68,3 @@ def knight_omega(shell_radius: float, g: float = 9.81) -> float:
     """
     return float(np.sqrt(7.0 * g / (9.0 * shell_radius)))
 
-
-def rpm_to_rad_s(rpm: float) -> float:
-    """Rotation rate [rev/min] -> angular velocity [rad/s]."""
-    return rpm * 2.0 * np.pi / 60.0
-
-
-def rad_s_to_rpm(omega: float) -> float:
-    """Angular velocity [rad/s] -> rotation rate [rev/min]."""
-    return omega * 60.0 / (2.0 * np.pi)

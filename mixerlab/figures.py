@@ -1,0 +1,109 @@
+"""PNG figures in the layout of the paper's Figures 4, 7, 8 and 9 and its Table 1 (matplotlib, Agg)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .report import COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis  # noqa: E402
+
+CLASS_COLOURS = ("#e6b800", "#d62728", "#7f7f7f", "#1f77b4")  # the paper's yellow, red, white, blue
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def cov_figure(a: RunAnalysis, path: Path) -> Path:
+    """Figure 7: CoV against time between its segregated (top) and random (bottom) limits."""
+    fig, axes = plt.subplots(1, len(COLOURINGS), figsize=(10, 3.6), sharex=True)
+    for ax, c in zip(axes, COLOURINGS):
+        s = a.series[c]
+        ax.plot(a.t, s.cov, color="k", lw=1.4, label="CoV")
+        ax.plot(a.t, s.cov_s, "--", color="#d62728", lw=1, label="segregated limit")
+        ax.plot(a.t, s.cov_r, "--", color="#1f77b4", lw=1, label="random limit")
+        ax.set_title(f"{a.impeller}, {c}: {s.percent_mixed[-1]:.0f} % mixed at the end")
+        ax.set_xlabel("time after recolour [s]")
+        ax.set_ylabel("coefficient of variation")
+        top = ax.secondary_xaxis("top", functions=(lambda t: t * abs(a.rpm) / 60, lambda r: r * 60 / abs(a.rpm)))
+        top.set_xlabel("revolutions")
+    axes[0].legend(fontsize=8, loc="upper right")
+    return _save(fig, path)
+
+
+def rate_figure(a: RunAnalysis, path: Path) -> Path:
+    """Figure 8: mixing rate [% per revolution] against revolutions."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for c, style in zip(COLOURINGS, ("-", "--")):
+        ax.plot(a.revolutions, a.series[c].rate_per_revolution, style, label=c)
+    ax.axhline(0, color="0.6", lw=0.8)
+    ax.set_xlabel("revolutions after recolour")
+    ax.set_ylabel("mixing rate [% mixed / rev]")
+    ax.set_title(f"{a.impeller}: mixing rate")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def centroid_figure(a: RunAnalysis, path: Path) -> Path:
+    """Figure 9: radial position of each quadrant's centroid, in particle diameters."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for k in range(a.centroid_radius_d.shape[1]):
+        ax.plot(a.revolutions, a.centroid_radius_d[:, k], color=CLASS_COLOURS[k], label=f"quadrant {k + 1}")
+    ax.set_xlabel("revolutions after recolour")
+    ax.set_ylabel("centroid radius [d]")
+    ax.set_title(f"{a.impeller}: quadrant centroids")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def omega_figure(a: RunAnalysis, path: Path) -> Path:
+    """Figure 4: mean angular velocity against normalised radius, with Knight's omega_D."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    ok = np.isfinite(a.omega)
+    ax.plot(a.omega_r[ok], a.omega[ok], "o-", ms=3, color="k", label=f"particles (last {a.omega_window_s:.1f} s)")
+    ax.axhline(a.knight_omega, ls="--", color="#d62728", label=r"Knight $\omega_D=\sqrt{7g/9R}$")
+    ax.axhline(abs(a.rpm) * 2 * np.pi / 60, ls=":", color="0.4", label="impeller")
+    ax.set_xlabel("r / R")
+    ax.set_ylabel(r"$\omega$ [rad/s]")
+    ax.set_xlim(0, 1)
+    ax.set_title(f"{a.impeller}: angular velocity profile")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
+    """Table 1: % mixed after 13 revolutions, ours beside the paper's."""
+    labels, ours, paper = [], [], []
+    for a in analyses:
+        for c in COLOURINGS:
+            labels.append(f"{a.impeller}\n{c}")
+            ours.append(a.percent_mixed_at(c))
+            paper.append(PAPER_TABLE_1.get((a.impeller, c), np.nan))
+    x = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.5 * len(labels)), 3.6))
+    ax.bar(x - 0.2, ours, 0.4, label="MixerLab", color="#1f77b4")
+    ax.bar(x + 0.2, paper, 0.4, label="Sinnott & Cleary (2003)", color="0.7")
+    for xi, v in zip(x, ours):
+        ax.text(xi - 0.2, v + 1, f"{v:.0f}", ha="center", fontsize=8)
+    ax.set_xticks(x, labels)
+    ax.set_ylabel(f"% mixed after {TABLE_1_REVOLUTIONS:.0f} rev")
+    ax.set_ylim(0, 110)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def run_figures(a: RunAnalysis, out: Path) -> dict[str, Path]:
+    """All per-run figures into out/, named <run>-<figure>.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    stem = a.name
+    return {"Figure 7 (CoV)": cov_figure(a, out / f"{stem}-cov.png"),
+            "Figure 8 (mixing rate)": rate_figure(a, out / f"{stem}-rate.png"),
+            "Figure 9 (centroids)": centroid_figure(a, out / f"{stem}-centroids.png"),
+            "Figure 4 (omega(r))": omega_figure(a, out / f"{stem}-omega.png")}

@@ -1,0 +1,176 @@
+"""The paper's measures of one run file: mixing between its limits, rates, centroids, omega(r), oscillation.
+
+    analysis = analyze_run("runs/fast-blade-quadrants.h5")
+    analysis.summary()            # plain numbers for scripts (--json)
+
+Both colourings (quadrants and annuli) are measured on every run: the labels are fixed by position
+at the recolour instant and never enter the physics, so one trajectory serves both, as the paper's
+two colourings of each impeller did.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .analysis import (
+    angular_velocity_profile,
+    as_impeller_multiple,
+    centroid_radius_in_diameters,
+    dominant_frequency,
+    knight_omega,
+    mixing_rate,
+    mixing_state,
+    rate_per_revolution,
+)
+from .io import read_run
+from .protocol import COLOUR_CLASSES, colour_labels, measure_bed
+
+COLOURINGS = ("quadrants", "annuli")
+PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
+                 ("blade", "quadrants"): 87.0, ("blade", "annuli"): 75.0}
+PAPER_OSCILLATION_HZ = 2.5
+TABLE_1_REVOLUTIONS = 13.0
+
+
+@dataclass
+class ColouringSeries:
+    """Mixing of one colouring against time since recolour: CoV, its limits and % mixed (mean over classes).
+
+    percent_mixed = 100 (CoV_s - CoV) / (CoV_s - CoV_r) with the ideal segregated limit
+    CoV_s = sqrt((1 - p)/p); percent_from_start puts the recolour state's own CoV in place of CoV_s
+    (on a grid of finite cells, cells that straddle a colour boundary make the recoloured bed start
+    above 0 % on the first measure)."""
+
+    cov: np.ndarray
+    cov_s: np.ndarray
+    cov_r: np.ndarray
+    percent_mixed: np.ndarray
+    percent_from_start: np.ndarray
+    percent_per_class: np.ndarray
+    lacey: np.ndarray
+    rate_per_revolution: np.ndarray
+
+
+@dataclass
+class RunAnalysis:
+    """Everything the report shows for one run. t [s] and revolutions count from the recolour."""
+
+    name: str
+    impeller: str
+    rpm: float
+    shell_radius_m: float
+    diameter_m: float
+    t: np.ndarray
+    revolutions: np.ndarray
+    series: dict[str, ColouringSeries]
+    centroid_radius_d: np.ndarray
+    omega_r: np.ndarray
+    omega: np.ndarray
+    omega_counts: np.ndarray
+    omega_window_s: float
+    knight_omega: float
+    oscillation: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def index_at(self, revolutions: float = TABLE_1_REVOLUTIONS) -> int:
+        """Frame index (from the recolour) at the given revolutions, or the last one if the run is shorter."""
+        return min(int(np.searchsorted(self.revolutions, revolutions)), len(self.revolutions) - 1)
+
+    def percent_mixed_at(self, colouring: str, revolutions: float = TABLE_1_REVOLUTIONS) -> float:
+        """% mixed (class mean) at the given revolutions after recolour, or at the end if the run is shorter."""
+        return float(self.series[colouring].percent_mixed[self.index_at(revolutions)])
+
+    def summary(self) -> dict:
+        """Plain numbers (JSON-serialisable)."""
+        spin = self.rpm * 2 * math.pi / 60
+        core = self.omega[(self.omega_r < 0.5) & np.isfinite(self.omega)]
+        k13 = self.index_at()
+        return {
+            "name": self.name, "impeller": self.impeller, "rpm": self.rpm, "shell_radius_m": self.shell_radius_m,
+            "revolutions_after_recolour": float(self.revolutions[-1]),
+            "percent_mixed_at_13_rev": {c: self.percent_mixed_at(c) for c in self.series},
+            "paper_percent_mixed": {c: PAPER_TABLE_1.get((self.impeller, c)) for c in self.series},
+            "final_percent_mixed": {c: float(s.percent_mixed[-1]) for c, s in self.series.items()},
+            "percent_mixed_at_recolour": {c: float(s.percent_mixed[0]) for c, s in self.series.items()},
+            "percent_from_start_at_13_rev": {c: float(s.percent_from_start[k13]) for c, s in self.series.items()},
+            "lacey_at_13_rev": {c: float(s.lacey[k13]) for c, s in self.series.items()},
+            "omega_core_rad_s": float(np.mean(core)) if len(core) else math.nan,
+            "omega_core_over_impeller": float(np.mean(core)) / spin if len(core) and spin else math.nan,
+            "knight_omega_rad_s": self.knight_omega,
+            "impeller_omega_rad_s": spin,
+            "oscillation": {k: {"hz": f, "amplitude": a, "impeller_multiple": as_impeller_multiple(f, self.rpm)}
+                            for k, (f, a) in self.oscillation.items()},
+        }
+
+
+def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffles: int = 5,
+                omega_window_s: float = 4.0, seed: int = 0) -> RunAnalysis:
+    """Measure a run file from its recolour frame on (see the module docstring)."""
+    run = read_run(path)
+    params = run.parameters
+    R = float(params["shell"]["radius_m"])
+    p = params["particles"]
+    diameter = 0.5 * (float(p["diameter_min_m"]) + float(p["diameter_max_m"]))
+    rpm = float(params["impeller"]["rpm"])
+    start = _recolour_frame(run)
+    if start is None:
+        raise ValueError(f"{path}: no recolour frame (the run ended before spin-up finished)")
+    ref = run.frame(start)
+    depth = measure_bed(ref.x, ref.radius, R).depth_m
+    labels = {c: colour_labels(c, ref.x.astype(np.float64), R, depth, ref.impeller_angle) for c in COLOURINGS}
+    frames = range(start, run.n_frames)
+    t = run.times[start:] - run.times[start]
+    revolutions = t * abs(rpm) / 60.0
+    cell = cell_diameters * diameter
+    states = {c: [mixing_state(run.positions[k].astype(np.float64), labels[c], cell, COLOUR_CLASSES, min_count,
+                               n_shuffles, seed) for k in frames] for c in COLOURINGS}
+    series = {c: _series(st, t, rpm) for c, st in states.items()}
+    centroid = np.array([centroid_radius_in_diameters(run.positions[k].astype(np.float64), labels["quadrants"],
+                                                      COLOUR_CLASSES, diameter) for k in frames])
+    window = [k for k in frames if run.times[k] >= run.times[-1] - omega_window_s]
+    r_bins, omega, counts = angular_velocity_profile([run.positions[k].astype(np.float64) for k in window],
+                                                     [run.velocities[k].astype(np.float64) for k in window], R)
+    analysis = RunAnalysis(run.parameters.get("name", str(path)), params["impeller"]["type"], rpm, R, diameter, t,
+                           revolutions, series, centroid, r_bins, omega, counts, min(omega_window_s, float(t[-1])),
+                           knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
+    analysis.oscillation = _oscillations(analysis)
+    return analysis
+
+
+def _recolour_frame(run) -> int | None:
+    """First frame at or after the end of spin-up (stage observable >= run), else the first labelled frame."""
+    stage = run.observables.get("stage")
+    if stage is not None:
+        from .protocol import RECOLOUR
+
+        hits = np.flatnonzero(np.asarray(stage) >= RECOLOUR)
+        if len(hits):
+            return int(hits[0])
+    for k in range(run.n_frames):
+        if (run.labels_at(k) >= 0).all():
+            return k
+    return None
+
+
+def _series(states, t: np.ndarray, rpm: float) -> ColouringSeries:
+    mean = lambda name: np.array([np.mean(getattr(s, name)) for s in states])  # noqa: E731
+    percent = np.array([s.percent_mixed_mean for s in states])
+    cov_class = np.array([s.cov for s in states])
+    cov_r_class = np.array([s.cov_r for s in states])
+    from_start = 100 * np.mean((cov_class[0] - cov_class) / (cov_class[0] - cov_r_class), axis=1)
+    window = max(0.5, 3 * float(np.median(np.diff(t)))) if len(t) > 2 else 1.0
+    rate = mixing_rate(t, percent, window) if len(t) > 2 else np.zeros_like(percent)
+    return ColouringSeries(mean("cov"), mean("cov_s"), mean("cov_r"), percent, from_start,
+                           np.array([s.percent_mixed for s in states]), np.array([s.lacey_mean for s in states]),
+                           rate_per_revolution(rate, abs(rpm)) if rpm else rate)
+
+
+def _oscillations(a: RunAnalysis) -> dict[str, tuple[float, float]]:
+    """Dominant frequency [Hz] and amplitude of the quadrant CoV and centroid-radius signals (above 0.5 Hz)."""
+    out = {}
+    if len(a.t) < 16:
+        return out
+    out["quadrant_cov"] = dominant_frequency(a.t, a.series["quadrants"].cov, fmin=0.5)
+    out["centroid_radius"] = dominant_frequency(a.t, np.nanmean(a.centroid_radius_d, axis=1), fmin=0.5)
+    return out

@@ -1,0 +1,123 @@
+"""`mixerlab analyze` and `mixerlab reproduce`: the paper's figures and tables as PNG, Markdown and HTML.
+
+reproduce runs the blade and the disc case of a fidelity (fast or paper) and measures each by
+quadrants and by annuli: the colour labels never enter the physics, so the quadrant and annulus
+presets of one impeller follow the very same trajectory (bit for bit), and one run serves both.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+from .figures import run_figures, table1_figure
+from .io import read_run
+from .report import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, RunAnalysis, analyze_run
+
+PRESETS = Path(__file__).resolve().parent.parent / "presets"
+IMPELLERS = ("blade", "disc")
+
+ASSUMPTIONS = (
+    "The paper does not give the mixer's dimensions. Assumed: shell 140 mm across and 80 mm tall (at R = 70 mm "
+    "Knight's omega_D = sqrt(7g/9R) equals 100 rpm); a 2-arm blade (one plate across the diameter) 20 mm tall, "
+    "5 mm thick, 2 mm from the wall and sweeping the floor; a disc of radius R - 2 mm on the floor. The fast "
+    "fidelity keeps the shell, impeller and protocol and uses 2.8x coarser particles with k_n scaled like d "
+    "(see the presets' comments).")
+
+
+def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
+    s = a.summary()
+    lines = [f"## {a.name} ({a.impeller}, {a.rpm:g} rpm)", "",
+             f"{s['revolutions_after_recolour']:.1f} revolutions after the recolour.", "",
+             "| measure | quadrants | annuli |", "|---|---|---|"]
+    for key, label in (("percent_mixed_at_recolour", "% mixed at the recolour (grid)"),
+                       ("percent_mixed_at_13_rev", "% mixed after 13 rev"),
+                       ("percent_from_start_at_13_rev", "% mixed after 13 rev, from the recolour state"),
+                       ("lacey_at_13_rev", "Lacey index after 13 rev"),
+                       ("paper_percent_mixed", "paper, Table 1")):
+        row = [f"{s[key][c]:.3g}" if s[key].get(c) is not None else "-" for c in COLOURINGS]
+        lines.append(f"| {label} | " + " | ".join(row) + " |")
+    lines += ["", f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
+              f"{s['omega_core_over_impeller']:.2f} of the impeller's {s['impeller_omega_rad_s']:.2f} rad/s; "
+              f"Knight's omega_D = {s['knight_omega_rad_s']:.2f} rad/s"]
+    for name, osc in s["oscillation"].items():
+        lines.append(f"- dominant oscillation of the {name.replace('_', ' ')}: {osc['hz']:.2f} Hz = "
+                     f"{osc['impeller_multiple']:.2f} x the impeller frequency (paper, blade: {PAPER_OSCILLATION_HZ} Hz)")
+    lines.append("")
+    for title, path in figures.items():
+        lines += [f"![{title}]({path.name})", ""]
+    return lines
+
+
+def write_report(analyses: list[RunAnalysis], out: Path, title: str) -> tuple[Path, Path, Path]:
+    """report.md, report.html (figures embedded) and summary.json in out/."""
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"# {title}", "", ASSUMPTIONS, ""]
+    table = table1_figure(analyses, out / "table1.png")
+    lines += ["## Table 1: % mixed after 13 revolutions", "", "| case | MixerLab | paper |", "|---|---|---|"]
+    for a in analyses:
+        for c in COLOURINGS:
+            paper = PAPER_TABLE_1.get((a.impeller, c))
+            lines.append(f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | {paper:.0f} % |" if paper is not None
+                         else f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | - |")
+    lines += ["", f"![Table 1]({table.name})", ""]
+    for a in analyses:
+        lines += _section(a, run_figures(a, out))
+    md = out / "report.md"
+    md.write_text("\n".join(lines))
+    summary = out / "summary.json"
+    summary.write_text(json.dumps([a.summary() for a in analyses], indent=2, default=float))
+    page = out / "report.html"
+    page.write_text(_html(lines, out, title))
+    return md, page, summary
+
+
+def _html(lines: list[str], out: Path, title: str) -> str:
+    """A self-contained page: the Markdown lines with tables and images inlined (PNG as base64)."""
+    body, in_table = [], False
+    for line in lines:
+        if line.startswith("|"):
+            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+            if set("".join(cells)) <= set("-"):
+                continue
+            body.append(("<table>" if not in_table else "") + "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+            in_table = True
+            continue
+        if in_table:
+            body.append("</table>")
+            in_table = False
+        if line.startswith("!["):
+            name = line[line.rindex("](") + 2:-1]
+            data = base64.b64encode((out / name).read_bytes()).decode()
+            body.append(f'<p><img alt="{html.escape(name)}" src="data:image/png;base64,{data}"></p>')
+        elif line.startswith("## "):
+            body.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("# "):
+            body.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("- "):
+            body.append(f"<li>{html.escape(line[2:])}</li>")
+        elif line:
+            body.append(f"<p>{html.escape(line)}</p>")
+    if in_table:
+        body.append("</table>")
+    style = "body{font-family:sans-serif;max-width:1100px;margin:auto}td{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}"
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{style}</style></head><body>{''.join(body)}</body></html>"
+
+
+def analyze(run_path: Path, out: Path) -> dict:
+    """`mixerlab analyze`: figures and report of one run file; returns its summary."""
+    analysis = analyze_run(run_path)
+    write_report([analysis], out, f"MixerLab analysis of {run_path.name}")
+    return analysis.summary()
+
+
+def run_is_complete(path: Path) -> bool:
+    """True when the run file holds the protocol's last step."""
+    if not path.exists():
+        return False
+    run = read_run(path)
+    pro = run.parameters["protocol"]
+    rpm = abs(float(run.parameters["impeller"]["rpm"]))
+    total = float(pro["settle_s"]) + (float(pro["spinup_revolutions"]) * 60 / rpm if rpm else 0.0) + float(pro["run_s"])
+    return run.n_frames > 0 and run.times[-1] >= total - 1e-6
