@@ -10,32 +10,12 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from pathlib import Path
 
 import taichi as ti
 
-from mixerlab import Config, ConfigError, Simulator
+from mixerlab import Config, Simulator
 from mixerlab.scene import Scene
-from mixerlab.stability import protocol_schedule, run_case
-
-HARD = Path(__file__).resolve().parent.parent / "presets" / "hard"
-
-
-def schedule_for(name: str, config: Config):
-    """The rpm-jump case switches 0 -> 500 -> 0 rpm mid-run; the others follow their protocol."""
-    if name == "rpm-jump":
-        return [(config.protocol.settle_s, 0.0), (0.3, 500.0), (0.3, 0.0)]
-    return protocol_schedule(config)
-
-
-def run_named(name: str):
-    try:
-        config = Config.from_toml(HARD / f"{name}.toml")
-    except ConfigError as exc:
-        from mixerlab.stability import CaseResult
-
-        return CaseResult(name, "refused", str(exc))
-    return run_case(name, config, schedule_for(name, config))
+from mixerlab.stability import HARD, run_named
 
 
 def guard_cost(steps: int = 2000, repeats: int = 3) -> tuple[float, float]:

@@ -9,12 +9,16 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from .config import Config, ConfigError
 from .guards import EnergyBudget
 from .simulator import SimulationError, Simulator
+
+
+HARD = Path(__file__).resolve().parent.parent / "presets" / "hard"
 
 
 @dataclass(frozen=True)
@@ -94,3 +98,19 @@ def run_case(name: str, config: Config, schedule: list[tuple[float, float]] | No
     return CaseResult(name, outcome, message, sim.scene.n, sim.steps, sim.t, time.perf_counter() - start,
                       max(worst["overlap"], d["max_overlap"]), worst["speed"], worst["ke"], d["kinetic_energy"],
                       d["impeller_work"], escaped, height, levitating)
+
+
+def schedule_for(name: str, config: Config) -> list[tuple[float, float]]:
+    """The rpm-jump case goes 0 -> 500 -> 0 rpm mid-run; the others follow their protocol."""
+    if name == "rpm-jump":
+        return [(config.protocol.settle_s, 0.0), (0.3, 500.0), (0.3, 0.0)]
+    return protocol_schedule(config)
+
+
+def run_named(name: str) -> CaseResult:
+    """Run presets/hard/<name>.toml; a preset that does not validate is a refused case."""
+    try:
+        config = Config.from_toml(HARD / f"{name}.toml")
+    except ConfigError as exc:
+        return CaseResult(name, "refused", str(exc))
+    return run_case(name, config, schedule_for(name, config))
