@@ -29,7 +29,8 @@ def flat(c, grid_dims):
 def bin_particles(x: ti.template(), grid_lo: ti.template(), grid_inv: ti.template(), grid_dims: ti.template(),
                   particle_cell: ti.template(), cell_count: ti.template(), cell_start: ti.template(),
                   cell_fill: ti.template(), cell_particles: ti.template()):
-    """Counting sort of particles into cells: count, exclusive prefix sum, scatter indices."""
+    """Counting sort of particles into cells: count, exclusive prefix sum, scatter indices, then
+    each cell's few indices sorted ascending (the scatter order depends on thread timing)."""
     for c in cell_count:
         cell_count[c] = 0
         cell_fill[c] = 0
@@ -43,6 +44,14 @@ def bin_particles(x: ti.template(), grid_lo: ti.template(), grid_inv: ti.templat
     for i in x:
         c = particle_cell[i]
         cell_particles[cell_start[c] + ti.atomic_add(cell_fill[c], 1)] = i
+    for c in cell_count:
+        for a in range(cell_start[c] + 1, cell_start[c + 1]):
+            j = cell_particles[a]
+            b = a - 1
+            while b >= cell_start[c] and cell_particles[b] > j:
+                cell_particles[b + 1] = cell_particles[b]
+                b -= 1
+            cell_particles[b + 1] = j
 
 
 @ti.kernel
@@ -53,7 +62,9 @@ def build_lists(x: ti.template(), radius: ti.template(), grid_lo: ti.template(),
     """Verlet list of every particle into buffer `cur`: partners j with |x_i - x_j| < r_i + r_j + skin.
 
     Rows are sorted by partner index (so force sums run in a fixed order whatever the thread
-    count), and each slot's tangential spring is carried over from the previous list (buffer
+    count). Cells are visited in increasing flat index and hold sorted indices, so with particles
+    numbered by cell (Simulator._reorder) a row arrives nearly sorted and its insertion sort is
+    cheap. Each slot's tangential spring is carried over from the previous list (buffer
     1 - cur) when the same partner was there, else zeroed. Overflow sets NEIGHBOUR_OVERFLOW and
     reports the count needed.
     """
@@ -63,8 +74,8 @@ def build_lists(x: ti.template(), radius: ti.template(), grid_lo: ti.template(),
         p = x[i]
         ci = cell_of(p, grid_lo, grid_inv, grid_dims)
         count = 0
-        for off in ti.static(ti.grouped(ti.ndrange((-1, 2), (-1, 2), (-1, 2)))):
-            cc = ci + off
+        for dz, dy, dx in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+            cc = ci + ti.Vector([dx, dy, dz])
             if 0 <= cc[0] < grid_dims[0] and 0 <= cc[1] < grid_dims[1] and 0 <= cc[2] < grid_dims[2]:
                 c = flat(cc, grid_dims)
                 for k in range(cell_start[c], cell_start[c + 1]):

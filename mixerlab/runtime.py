@@ -1,4 +1,4 @@
-"""Taichi runtime: one `ti.init` per process and per (arch, precision, threads) setting.
+"""Taichi runtime: one `ti.init` per (arch, precision, threads, calling thread) setting.
 
 Called only by the simulation thread. Re-initialising with other settings invalidates every field
 made before; `generation()` lets a Simulator notice that and refuse to step.
@@ -6,6 +6,7 @@ made before; `generation()` lets a Simulator notice that and refuse to step.
 from __future__ import annotations
 
 import os
+import threading
 
 import taichi as ti
 
@@ -19,7 +20,7 @@ def init(arch: str = "cpu", precision: str = "float32", threads: int = 0) -> int
     """Initialise Taichi if these settings differ from the running ones; return the generation."""
     global _current, _generation
     threads = threads or os.cpu_count() or 1
-    wanted = (arch, precision, threads)
+    wanted = (arch, precision, threads, threading.get_ident())  # Taichi makes fields only on its init thread
     if wanted == _current:
         return _generation
     fp = ti.f64 if precision == "float64" else ti.f32

@@ -6,7 +6,7 @@ from mixerlab import Material, Scene, Shell, Simulator
 
 
 def _dense(rng, n=3000, box=0.016):
-    """Random positions (overlaps allowed, as in a compressed bed) with 1:2 polydisperse radii,
+    """Random positions (overlaps allowed, so the overlap guard is lifted) with 1:2 polydisperse radii,
     some particles placed exactly on cell boundaries."""
     x = rng.uniform(0, box, (n, 3))
     radius = rng.uniform(0.0005, 0.001, n)
@@ -25,7 +25,7 @@ def test_cell_list_matches_brute_force():
     x, radius = _dense(rng)
     scene = Scene.from_arrays(x, radii=radius, floor=False, gravity=(0, 0, 0),
                               particle_particle=Material(friction=0.0),
-                              domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016))
+                              domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016), overlap_limit=1.0)
     sim = Simulator(scene, precision="float64")
     cell = sim.cell
     x[:50] = np.round(x[:50] / cell) * cell  # exactly on cell faces, edges and corners
@@ -45,7 +45,7 @@ def test_forces_match_numpy_reference(precision, rtol):
     x, radius = _dense(rng, n=800)
     scene = Scene.from_arrays(x, radii=radius, floor=False, gravity=(0, 0, 0),
                               particle_particle=Material(restitution=1.0, friction=0.0),
-                              domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016))
+                              domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016), overlap_limit=1.0)
     force, _ = Simulator(scene, precision=precision).forces()
     d = x[:, None] - x[None]
     dist = np.linalg.norm(d, axis=-1)
@@ -81,7 +81,7 @@ def test_neighbour_buffer_grows_instead_of_clipping():
     rng = np.random.default_rng(2)
     x = rng.uniform(0, 0.004, (200, 3))
     scene = Scene.from_arrays(x, radii=0.0005, floor=False, gravity=(0, 0, 0), max_neighbours=8,
-                              domain_lo=(-0.01, -0.01, -0.01), domain_hi=(0.01, 0.01, 0.01))
+                              domain_lo=(-0.01, -0.01, -0.01), domain_hi=(0.01, 0.01, 0.01), overlap_limit=1.0)
     sim = Simulator(scene, precision="float64")
     reference = _reference_rows(x, scene.radius, scene.skin)
     assert max(len(r) for r in reference) > 8
