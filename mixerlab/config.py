@@ -30,10 +30,11 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class ShellConfig:
-    """Vertical cylindrical shell with its axis on z; floor at z = 0."""
+    """Vertical cylindrical shell with its axis on z; floor at z = 0; `lid` closes it at height_m."""
 
     radius_m: float = 0.070
     height_m: float = 0.080
+    lid: bool = False
 
 
 @dataclass(frozen=True)
@@ -238,6 +239,8 @@ def _build(cls, data, prefix: str, source: str):
 def _coerce(hint, value, key: str, source: str):
     if dataclasses.is_dataclass(hint):
         return _build(hint, value, key + ".", source)
+    if hint is bool and isinstance(value, bool):
+        return value
     if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if hint is int and isinstance(value, int) and not isinstance(value, bool):

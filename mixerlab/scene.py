@@ -150,7 +150,7 @@ class Scene:
         rng = rng or np.random.default_rng(config.seed)
         x, radius = fill_shell(config, rng)
         imp = config.impeller
-        shell = Shell(config.shell.radius_m, config.shell.height_m)
+        shell = Shell(config.shell.radius_m, config.shell.height_m, config.shell.lid)
         impeller = None
         if imp.type == "blade":
             impeller = Blade(imp.blade_arms, imp.blade_tip_radius(shell.radius), imp.blade_height_m,

@@ -33,21 +33,26 @@ def _contact_time(overlaps, dt):
 
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 def test_head_on_sphere_sphere(precision):
-    """e = 0.9 at 1 m/s closing speed: restitution within 0.5 %, contact time within 1 % of t_c.
+    """e = 0.9 at 1 m/s closing speed, at the default dt = t_c/20.
 
-    The 0.5 % leaves room for the O(dt) error of the explicit scheme at dt = t_c/20 (measured
-    about 0.2 %); the 1 % for the linear interpolation of the two zero crossings.
+    Where in a step the contact begins (its phase) changes one impact's restitution by about
+    +-0.5 % (measured 0.899 to 0.908), so eight impacts spread evenly over one step's travel are
+    averaged: the mean is within 0.5 % of e and each within 1.2 %. Each contact time is within 1 %
+    of t_c (the two zero crossings interpolated linearly between steps).
     """
     material = Material(restitution=0.9, friction=0.0)
-    gap = 1e-5
-    scene = Scene.from_arrays([[0, 0, 0], [2 * R + gap, 0, 0]], velocities=[[0.5, 0, 0], [-0.5, 0, 0]], radii=R,
-                              floor=False, gravity=(0, 0, 0), particle_particle=material)
-    sim, overlaps, frames = _collide(scene, lambda f: 2 * R - np.linalg.norm(f.x[1] - f.x[0]), 60)
-    v_after = frames[-1].v[1, 0] - frames[-1].v[0, 0]
-    assert v_after / 1.0 == pytest.approx(0.9, rel=0.005)
     t_c = material.collision_time(MASS / 2)
-    assert sim.t_c == pytest.approx(t_c)
-    assert _contact_time(overlaps, sim.dt) == pytest.approx(t_c, rel=0.01)
+    dt = 0.05 * t_c
+    restitutions = []
+    for gap in (np.arange(8) + 0.5) / 8 * 1.0 * dt:
+        scene = Scene.from_arrays([[0, 0, 0], [2 * R + gap, 0, 0]], velocities=[[0.5, 0, 0], [-0.5, 0, 0]], radii=R,
+                                  floor=False, gravity=(0, 0, 0), particle_particle=material)
+        sim, overlaps, frames = _collide(scene, lambda f: 2 * R - np.linalg.norm(f.x[1] - f.x[0]), 60)
+        assert sim.t_c == pytest.approx(t_c) and sim.dt == pytest.approx(dt)
+        restitutions.append(frames[-1].v[1, 0] - frames[-1].v[0, 0])
+        assert _contact_time(overlaps, sim.dt) == pytest.approx(t_c, rel=0.01)
+    assert np.mean(restitutions) == pytest.approx(0.9, rel=0.005)
+    assert np.allclose(restitutions, 0.9, rtol=0.012)
 
 
 def test_sphere_floor_impact():
