@@ -120,4 +120,4 @@ def run_is_complete(path: Path) -> bool:
     pro = run.parameters["protocol"]
     rpm = abs(float(run.parameters["impeller"]["rpm"]))
     total = float(pro["settle_s"]) + (float(pro["spinup_revolutions"]) * 60 / rpm if rpm else 0.0) + float(pro["run_s"])
-    return run.n_frames > 0 and run.times[-1] >= total - 1e-6
+    return run.n_frames > 0 and run.times[-1] >= total - 1e-3

@@ -1,0 +1,6 @@
+"""The browser lab (installed as mixerlab.app): a viser page on a mixerlab Controller.
+
+`app.server.LabServer` draws what the controller publishes and sends the page's controls to it;
+`app.meshes` builds the drawn shell and impeller from the geometry the physics uses. The app never
+launches a kernel (DESIGN.md sections 2 and 5).
+"""

@@ -1,0 +1,248 @@
+"""The browser lab: a viser page that draws what a Controller publishes and sends it the controls.
+
+    ctrl = Controller(Config.from_toml("presets/classroom.toml"))
+    lab = LabServer(ctrl, host="127.0.0.1", port=8080)   # lab.url
+    ...
+    lab.close(); ctrl.close()
+
+Drawing runs on the controller's subscriber thread for this server (one per server, not per tab:
+viser sends each tab its own copy, and a slow or closed tab never slows the simulation). Each
+snapshot updates the point cloud, the impeller's rotation, the status text and (when it grew)
+the % mixed chart inside one `server.atomic()`. GUI callbacks only call the controller; nothing
+here touches Taichi. All tabs share one GUI state (viser's server-level GUI), so they all show
+the same sliders and the same simulation.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.uplot
+
+from mixerlab.controller import COLOURINGS, IMPELLERS, Controller, Snapshot
+
+from .meshes import floor_mesh, impeller_mesh, quaternion_z, shell_mesh
+
+# colour classes 0..3 (and grey for -1, not coloured yet)
+QUADRANT_COLOURS = np.array([[230, 57, 70], [252, 191, 73], [42, 157, 143], [69, 123, 157]], np.uint8)
+ANNULUS_COLOURS = np.array([[255, 214, 10], [247, 127, 0], [214, 40, 40], [106, 4, 15]], np.uint8)
+UNCOLOURED = np.array([160, 160, 160], np.uint8)
+# a viridis-like ramp for height: (position 0..1, rgb)
+HEIGHT_RAMP = np.array([[0.0, 68, 1, 84], [0.25, 59, 82, 139], [0.5, 33, 145, 140], [0.75, 94, 201, 98],
+                        [1.0, 253, 231, 37]])
+COLOURING_LABELS = {"quadrants": "quadrant", "annuli": "annulus", "height": "height"}
+QUALITY_RANGE = (0.01, 0.125)
+
+
+def colours_for(snap: Snapshot, colouring: str) -> np.ndarray:
+    """(N, 3) uint8 particle colours of a snapshot by quadrant, annulus or height."""
+    if colouring == "height":
+        z = snap.frame.x[:, 2]
+        top = max(float(np.percentile(z, 99)), 1e-9)
+        s = np.clip(z / top, 0.0, 1.0)
+        return np.stack([np.interp(s, HEIGHT_RAMP[:, 0], HEIGHT_RAMP[:, c]) for c in (1, 2, 3)], axis=1).astype(np.uint8)
+    labels = snap.labels["annuli" if colouring == "annuli" else "quadrants"]
+    palette = ANNULUS_COLOURS if colouring == "annuli" else QUADRANT_COLOURS
+    out = np.empty((len(labels), 3), np.uint8)
+    ok = labels >= 0
+    out[ok] = palette[labels[ok] % len(palette)]
+    out[~ok] = UNCOLOURED
+    return out
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "–" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
+
+
+def status_markdown(st: dict) -> str:
+    """The status panel's text."""
+    phase = st["phase"]
+    head = {"building": "**Rebuilding…** (building the scene)", "settling": "**Rebuilding…** (settling the bed)",
+            "running": "**Running**", "paused": "**Paused**", "error": "**Stopped by the stability guard**",
+            "stopped": "**Stopped**"}.get(phase, phase)
+    lines = [
+        f"{head} · {st['preset']} · {st['n']} particles · {st['impeller']} at {st['rpm']:.0f} rpm",
+        "",
+        f"simulated time **{st['t']:.3f} s** · revolutions **{st['revolutions']:.2f}**",
+        f"steps/s **{st['steps_per_s']:.0f}** · real-time factor **{st['realtime_factor']:.3f}**"
+        f" · frames/s {st['publish_fps']:.1f}",
+        f"max overlap/d **{100 * st['max_overlap']:.2f} %** · kinetic energy **{st['kinetic_energy_J']:.3g} J**",
+        f"% mixed since recolour ({st['revolutions_since_recolour']:.2f} rev): quadrants "
+        f"**{_fmt(st['percent_mixed_quadrants'])}** · annuli **{_fmt(st['percent_mixed_annuli'])}**",
+        f"dt = {1e6 * st['dt']:.2f} µs = {st['dt_fraction']:.3g} t_c",
+    ]
+    if st.get("warning"):
+        lines += ["", f"⚠ **{st['warning']}**"]
+    return "  \n".join(lines)
+
+
+class LabServer:
+    """The viser page of one Controller. host defaults to 127.0.0.1 (this machine only)."""
+
+    def __init__(self, controller: Controller, host: str = "127.0.0.1", port: int = 8080,
+                 presets: dict[str, Path] | None = None, verbose: bool = False):
+        self.ctrl = controller
+        self.presets = dict(presets or controller.presets)
+        self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        self.server.scene.set_up_direction("+z")
+        self._lock = threading.Lock()
+        self._cloud = None
+        self._impeller = None
+        self._shell = None
+        self._floor = None
+        self._geometry_id = None
+        self._n = None
+        self._colour_key = None
+        self._curve_len = -1
+        self._phase = None
+        self._point_size = None
+        self.drawn = 0                   # snapshots drawn (benchmarks count them)
+        self.draw_times: list[float] = []  # wall seconds of the last draws
+        self.last_drawn: Snapshot | None = None
+        self.drawn_angle: float | None = None  # the impeller angle [rad] last sent to the page
+        self._build_gui()
+        self._sub = controller.subscribe(self._draw)
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        return f"http://{shown}:{self.server.get_port()}"
+
+    # ----- GUI -----------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui, ctrl, cfg = self.server.gui, self.ctrl, self.ctrl.config
+        gui.configure_theme(control_width="large")
+        with gui.add_folder("Mixer"):
+            self.impeller_dd = gui.add_dropdown("Impeller", IMPELLERS, initial_value=ctrl.impeller)
+            self.rpm_slider = gui.add_slider("Speed (rpm)", min=0, max=300, step=1, initial_value=round(ctrl.rpm))
+            self.colouring_dd = gui.add_dropdown("Colouring", COLOURINGS, initial_value=ctrl.colouring)
+        with gui.add_folder("Run"):
+            self.pause_btn = gui.add_button("Pause")
+            self.resume_btn = gui.add_button("Resume")
+            self.step_btn = gui.add_button("Step once")
+            self.reset_btn = gui.add_button("Reset to settled bed")
+            self.recolour_btn = gui.add_button("Recolour now")
+        with gui.add_folder("Scene"):
+            names = list(self.presets) or [cfg.name]
+            current = cfg.name if cfg.name in names else names[0]
+            self.preset_dd = gui.add_dropdown("Preset", names, initial_value=current)
+            self.count_num = gui.add_number("Particles (0 = preset)", initial_value=0, min=0, max=200_000, step=100)
+            self.rebuild_btn = gui.add_button("Rebuild")
+            self.quality_slider = gui.add_slider("Time step dt/t_c", min=QUALITY_RANGE[0], max=QUALITY_RANGE[1],
+                                                 step=0.005, initial_value=round(ctrl.dt_fraction, 3))
+        with gui.add_folder("View"):
+            self.top_btn = gui.add_button("Top view")
+            self.side_btn = gui.add_button("Side view")
+        self.plot = gui.add_uplot(
+            data=(np.zeros(0), np.zeros(0), np.zeros(0)),
+            series=(viser.uplot.Series(label="revolutions"),
+                    viser.uplot.Series(label="quadrants %", stroke="#e63946", width=2),
+                    viser.uplot.Series(label="annuli %", stroke="#457b9d", width=2)),
+            scales={"x": viser.uplot.Scale(time=False, auto=True), "y": viser.uplot.Scale(auto=False, range=(0.0, 110.0))},
+            title="% mixed vs revolutions since recolour", aspect=1.6)
+        self.status_md = gui.add_markdown("starting…")
+
+        self.impeller_dd.on_update(lambda _: ctrl.set_impeller(self.impeller_dd.value))
+        self.rpm_slider.on_update(lambda _: ctrl.set_rpm(self.rpm_slider.value))
+        self.colouring_dd.on_update(lambda _: ctrl.set_colouring(self.colouring_dd.value))
+        self.pause_btn.on_click(lambda _: ctrl.pause())
+        self.resume_btn.on_click(lambda _: ctrl.resume())
+        self.step_btn.on_click(lambda _: ctrl.step_once())
+        self.reset_btn.on_click(lambda _: ctrl.reset())
+        self.recolour_btn.on_click(lambda _: ctrl.recolour())
+        self.rebuild_btn.on_click(lambda _: ctrl.rebuild(preset=self.preset_dd.value, count=int(self.count_num.value)))
+        self.quality_slider.on_update(lambda _: ctrl.set_quality(self.quality_slider.value))
+        self.top_btn.on_click(lambda event: self._camera(event.client, top=True))
+        self.side_btn.on_click(lambda event: self._camera(event.client, top=False))
+
+    def _camera(self, client, top: bool) -> None:
+        shell = self.last_drawn.shell if self.last_drawn is not None else None
+        R = shell.radius if shell is not None else 0.05
+        H = shell.height if shell is not None else 0.05
+        if client is None:
+            return
+        with client.atomic():
+            if top:
+                client.camera.up_direction = (0.0, 1.0, 0.0)
+                client.camera.position = (0.0, 0.0, 0.3 * H + 2.2 * R)
+                client.camera.look_at = (0.0, 0.0, 0.0)
+            else:
+                client.camera.up_direction = (0.0, 0.0, 1.0)
+                client.camera.position = (0.0, -2.6 * R, 0.3 * H)
+                client.camera.look_at = (0.0, 0.0, 0.2 * H)
+
+    # ----- drawing (the controller's subscriber thread) -------------------------------------
+    def _set_scene(self, snap: Snapshot) -> None:
+        scene = self.server.scene
+        for handle in (self._shell, self._floor, self._impeller):
+            if handle is not None:
+                handle.remove()
+        self._shell = self._floor = self._impeller = None
+        if snap.shell is not None:
+            R, H = snap.shell.radius, snap.shell.height
+            self._shell = scene.add_mesh_simple("/mixer/shell", shell_mesh(snap.shell).vertices,
+                                                shell_mesh(snap.shell).faces, color=(170, 190, 210),
+                                                opacity=0.18, side="double", cast_shadow=False, receive_shadow=False)
+            fm = floor_mesh(snap.shell)
+            self._floor = scene.add_mesh_simple("/mixer/floor", fm.vertices, fm.faces, color=(120, 120, 130),
+                                                opacity=0.5, cast_shadow=False, receive_shadow=False)
+            self.server.initial_camera.position = (1.6 * R, -2.2 * R, 1.6 * H)
+            self.server.initial_camera.look_at = (0.0, 0.0, 0.15 * H)
+            self.server.initial_camera.near = 0.02 * R
+        mesh = impeller_mesh(snap.impeller)
+        if mesh is not None:
+            self._impeller = scene.add_mesh_simple("/mixer/impeller", mesh.vertices, mesh.faces, color=(90, 90, 100),
+                                                   wxyz=quaternion_z(snap.frame.impeller_angle), cast_shadow=False,
+                                                   receive_shadow=False)
+        self._geometry_id = snap.geometry_id
+
+    def _draw(self, snap: Snapshot) -> None:
+        start = time.perf_counter()
+        st = snap.status
+        frame = snap.frame
+        colouring = st["colouring"]
+        with self._lock, self.server.atomic():
+            if snap.geometry_id != self._geometry_id:
+                self._set_scene(snap)
+            points = frame.x.astype(np.float32)
+            colour_key = (colouring, id(snap.labels["quadrants"]), id(snap.labels["annuli"]))
+            size = float(np.mean(frame.radius))
+            if self._cloud is None or self._n != frame.n or self._point_size != size:
+                if self._cloud is not None:
+                    self._cloud.remove()
+                self._cloud = self.server.scene.add_point_cloud(
+                    "/particles", points, colours_for(snap, colouring), point_size=size,
+                    point_shape="circle", point_shading="gradient", precision="float32")
+                self._n, self._point_size, self._colour_key = frame.n, size, colour_key
+            else:
+                self._cloud.points = points
+                if colouring == "height" or colour_key != self._colour_key:
+                    self._cloud.colors = colours_for(snap, colouring)
+                    self._colour_key = colour_key
+            if self._impeller is not None:
+                self._impeller.wxyz = quaternion_z(frame.impeller_angle)
+            self.drawn_angle = frame.impeller_angle
+            if len(snap.curve.revolutions) != self._curve_len:
+                c = snap.curve
+                self.plot.data = (c.revolutions, np.nan_to_num(c.quadrants, nan=0.0), np.nan_to_num(c.annuli, nan=0.0))
+                self._curve_len = len(c.revolutions)
+            self.status_md.content = status_markdown(st)
+            if st["phase"] != self._phase:
+                busy = st["phase"] in ("building", "settling")
+                self.rebuild_btn.disabled = busy
+                self.rebuild_btn.label = "Rebuilding…" if busy else "Rebuild"
+                self._phase = st["phase"]
+        self.last_drawn = snap
+        self.drawn += 1
+        self.draw_times.append(time.perf_counter() - start)
+        del self.draw_times[:-100]
+
+    def close(self) -> None:
+        """Stop drawing and stop the web server (the controller is the caller's to close)."""
+        self._sub.close()
+        self.server.stop()
