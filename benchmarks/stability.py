@@ -41,8 +41,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cases", nargs="+", default=sorted(p.stem for p in HARD.glob("*.toml")))
     ap.add_argument("--guard-cost", action="store_true")
     args = ap.parse_args(argv)
-    print(f"| case | outcome | N | simulated s | max overlap / d | max speed m/s | max KE J | impeller work J | "
-          f"escaped | levitating | wall s | diagnosis |")
+    print("| case | outcome | N | simulated s | max overlap / d | max speed m/s | max KE J | impeller work J | "
+          "escaped | levitating | wall s | diagnosis |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.cases:
         r = run_named(name)

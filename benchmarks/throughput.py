@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import taichi as ti
 
-from mixerlab import Material, Scene, Simulator
+from mixerlab import Scene, Simulator
 from mixerlab.config import Config, ParticlesConfig, ShellConfig
 from mixerlab.io import load_checkpoint, save_checkpoint
 

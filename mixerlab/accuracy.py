@@ -158,3 +158,53 @@ def errors(results: list[Measure], target_e: float) -> list[dict]:
                 "disc_omega_error": omega_err,
             })
     return rows
+
+
+def table(rows: list[dict]) -> str:
+    out = ["| factor | value | outcome | wall s / sim s | restitution err | bed depth err | solids frac err | "
+           "blade quadrants pts | disc annuli pts | disc omega(r) err |", "|---|---|---|---|---|---|---|---|---|---|"]
+    fmt = lambda v, p: "-" if v is None or (isinstance(v, float) and math.isnan(v)) else p.format(v)  # noqa: E731
+    for r in rows:
+        value = f"1/{1 / r['value']:.0f}" if r["factor"] == "dt/t_c" else str(r["value"])
+        out.append(f"| {r['factor']} | {value}{' (ref)' if r['reference'] else ''} | {r['outcome']} | "
+                   f"{fmt(r['wall_per_sim_s'], '{:.1f}')} | {fmt(100 * r['restitution_error'], '{:.2f} %')} | "
+                   f"{fmt(100 * r['bed_depth_error'], '{:.2f} %')} | {fmt(r['solids_fraction_error'], '{:.4f}')} | "
+                   f"{fmt(r['blade_quadrants_pts'], '{:+.1f}')} | {fmt(r['disc_annuli_pts'], '{:+.1f}')} | "
+                   f"{fmt(100 * r['disc_omega_error'], '{:.1f} %')} |")
+    return "\n".join(out)
+
+
+def pareto(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for factor in FACTORS:
+        pts = [(r["wall_per_sim_s"], abs(r["blade_quadrants_pts"])) for r in rows
+               if r["factor"] == factor and not r["reference"] and r["outcome"] == "ok"]
+        if pts:
+            ax.plot(*zip(*pts), "o", label=factor)
+    ax.axhline(2.0, ls="--", color="0.5", label="2 points")
+    ax.set_xlabel("wall time per simulated second [s]")
+    ax.set_ylabel("|% mixed - reference| (blade quadrants) [points]")
+    ax.set_xscale("log")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+
+
+def report(out: Path, factors: list[str] | None = None, revolutions: float = 2.0) -> str:
+    """Run the sweep; write accuracy.json and pareto.png into out/; return the Markdown table."""
+    import json
+
+    base = Config.from_toml(PRESET)
+    rows = errors(sweep(base, factors, revolutions), base.material.particle_particle.restitution)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "accuracy.json").write_text(json.dumps(rows, indent=1, default=float))
+    pareto(rows, out / "pareto.png")
+    return table(rows)

@@ -26,9 +26,9 @@ from tqdm import tqdm
 from . import bedcache
 from .config import Config, ConfigError
 from .io import RunWriter, load_checkpoint, read_run, save_checkpoint, write_xdmf
-from .protocol import OBSERVABLES, STAGES, Protocol, Schedule
+from .protocol import OBSERVABLES, STAGES, Protocol, build_simulator
 from .provenance import provenance, run_fingerprint
-from .simulator import SimulationError, Simulator
+from .simulator import SimulationError
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 CHUNK_PARTICLE_STEPS = 2_000_000  # about 0.4 s of stepping on two cores between two looks at the clock
@@ -84,7 +84,8 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("preset", help="preset TOML file, or a shipped preset's name (e.g. smoke)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a setting, e.g. --set impeller.rpm=60 (repeatable)")
-    p.add_argument("--out", type=Path, help="run file (default: output.path, else runs/<preset name>.h5)")
+    p.add_argument("--out", type=Path, metavar="RUN.h5",
+                   help="run file (default: output.path, else runs/<preset name>.h5)")
     p.add_argument("--resume", action="store_true", help="continue the run from RUN.ckpt.h5")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run file and checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
@@ -148,12 +149,12 @@ class _StopRequest:
 class _Run:
     """One `mixerlab run`: the protocol, its run file, checkpoints, the bed cache and the progress bar."""
 
-    def __init__(self, config: Config, sim: Simulator, paths: RunPaths, writer: RunWriter, quiet: bool):
-        self.config, self.sim, self.paths, self.writer = config, sim, paths, writer
-        self.protocol = Protocol(config, sim)
-        self.fingerprint = run_fingerprint(config)
+    def __init__(self, protocol: Protocol, paths: RunPaths, writer: RunWriter, quiet: bool):
+        self.protocol, self.paths, self.writer = protocol, paths, writer
+        self.config, self.sim = protocol.config, protocol.sim
+        self.fingerprint = run_fingerprint(self.config)
         self.quiet = quiet
-        self.bar = tqdm(total=self.protocol.schedule.run_end, initial=sim.steps, unit="step", disable=quiet,
+        self.bar = tqdm(total=protocol.schedule.run_end, initial=self.sim.steps, unit="step", disable=quiet,
                         dynamic_ncols=True, file=sys.stderr)
 
     def log(self, message: str) -> None:
@@ -163,7 +164,7 @@ class _Run:
     def frame(self, observables: dict | None = None) -> dict:
         """Write a frame of the current state (observables measured unless given); return them."""
         frame = self.sim.frame()
-        obs = observables or self.protocol.observables(frame)
+        obs = self.protocol.observables(frame) if observables is None else observables
         self.writer.write_frame(frame, obs)
         if frame.step == self.protocol.schedule.settle_end and frame.step > 0:
             target = self.config.particles.bed_depth_m
@@ -218,47 +219,61 @@ class _Run:
         self.writer.close()
 
 
-def run_command(args: argparse.Namespace) -> int:
-    """`mixerlab run`: validate everything, then run the protocol into the run file."""
+def _validate(args: argparse.Namespace) -> tuple[Config, RunPaths, tuple[dict, dict] | None]:
+    """The config, the run's paths and the checkpoint to resume (or None); raises on bad input."""
     preset = resolve_preset(args.preset)
-    config = Config.from_toml(preset, args.set)
+    try:
+        config = Config.from_toml(preset, args.set)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"preset: cannot read '{preset}' as UTF-8 TOML: {exc}") from None
     paths = RunPaths.for_run(args.out or Path(config.output.path or f"runs/{config.name}.h5"))
     if args.resume and args.overwrite:
         raise UsageError("--resume and --overwrite exclude each other: resume a run or replace it")
-    resume = _resume_point(paths, config) if args.resume else None
-    if resume is None:
-        _check_fresh(paths, args.overwrite)
-    sim = Simulator(config)
+    if args.resume:
+        return config, paths, _resume_point(paths, config)
+    _check_fresh(paths, args.overwrite)
+    return config, paths, None
+
+
+def _create_writer(args: argparse.Namespace, protocol: Protocol, paths: RunPaths,
+                   bed: bedcache.SettledBed | None) -> RunWriter:
+    """A new run file (replacing an old one and its checkpoint only with --overwrite)."""
+    config = protocol.config
+    paths.run.parent.mkdir(parents=True, exist_ok=True)
+    paths.checkpoint.unlink(missing_ok=True)  # only there with --overwrite
+    cached = "off" if args.no_bed_cache else "miss" if bed is None else "hit"
+    prov = provenance(config, ["mixerlab", *args.argv]) | {"bed_cache": cached}
+    return RunWriter(paths.run, radius=protocol.sim.scene.radius, parameters=config.to_dict(), provenance=prov,
+                     observables=OBSERVABLES, overwrite=args.overwrite)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """`mixerlab run`: validate everything, then run the protocol into the run file."""
+    config, paths, resume = _validate(args)
+    protocol = Protocol(config, build_simulator(config))
+    sim = protocol.sim
     bed_cache = None if args.no_bed_cache else args.bed_cache
     wall = time.perf_counter()
-    bed = None
     if resume is not None:
         arrays, meta = resume
         sim.load_state(arrays, meta["state"])
         writer = RunWriter.append_to(paths.run, after_step=sim.steps)
     else:
-        if bed_cache is not None and Schedule.from_config(config, sim.dt).settle_end > 0:
-            bed = bedcache.load_bed(bed_cache, config)
-        paths.run.parent.mkdir(parents=True, exist_ok=True)
-        paths.checkpoint.unlink(missing_ok=True)  # only there with --overwrite
-        cached = "off" if bed_cache is None else "miss" if bed is None else "hit"
-        prov = provenance(config, ["mixerlab", *args.argv]) | {"bed_cache": cached}
-        writer = RunWriter(paths.run, radius=sim.scene.radius, parameters=config.to_dict(), provenance=prov,
-                           observables=OBSERVABLES, overwrite=args.overwrite)
-    run = _Run(config, sim, paths, writer, args.quiet)
+        bed = bedcache.load_bed(bed_cache, config) if bed_cache and protocol.schedule.settle_end > 0 else None
+        writer = _create_writer(args, protocol, paths, bed)
+    run = _Run(protocol, paths, writer, args.quiet)
+    start_step = sim.steps
     try:
         with _StopRequest() as stop:
             if resume is None:
                 run.start(bed)
-            start_step = sim.steps
             code = run.go(stop, bed_cache)
     finally:
         run.close()
     write_xdmf(paths.run, paths.xdmf)
     if code == 0:
-        wall = time.perf_counter() - wall
         run.log(f"wrote {paths.run}: {writer.n_frames} frames to t = {sim.t:.4f} s, "
-                f"{sim.steps - start_step} steps in {wall:.1f} s")
+                f"{sim.steps - start_step} steps in {time.perf_counter() - wall:.1f} s")
     return code
 
 
@@ -271,7 +286,9 @@ SUBCOMMANDS: dict[str, Subcommand] = {
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mixerlab", description="A DEM laboratory for granular mixing in high-shear mixers.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, command in SUBCOMMANDS.items():
+    from .commands import SUBCOMMANDS as more  # analyze, reproduce, serve, bench (they import this module)
+
+    for name, command in {**SUBCOMMANDS, **more}.items():
         p = sub.add_parser(name, help=command.help, description=command.help)
         command.add_arguments(p)
         p.set_defaults(handler=command.handler)

@@ -1,7 +1,7 @@
 """Same scene, seed and thread count: bit-identical trajectories."""
 import numpy as np
 
-from mixerlab import Blade, Scene, Shell, Simulator
+from mixerlab import Blade, Scene, Simulator
 from mixerlab.config import Config, ParticlesConfig, ShellConfig
 
 

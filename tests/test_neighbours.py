@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mixerlab import Material, Scene, Shell, Simulator
+from mixerlab import Material, Scene, Simulator
 
 
 def _dense(rng, n=3000, box=0.016):

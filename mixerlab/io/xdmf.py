@@ -5,7 +5,6 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import numpy as np
 
 from mixerlab.io.runfile import count_frames, open_run_h5
 

@@ -1,0 +1,43 @@
+"""mixerlab analyze / reproduce / bench on the command line (exit codes, outputs, reuse of runs)."""
+import json
+import shutil
+
+import pytest
+
+from mixerlab.cli import main
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke") / "smoke.h5"
+    assert main(["run", "smoke", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_analyze_writes_figures_and_prints_json(smoke_run, tmp_path, capsys):
+    assert main(["analyze", str(smoke_run), "--out", str(tmp_path / "rep"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["impeller"] == "blade" and set(summary["percent_mixed_at_13_rev"]) == {"quadrants", "annuli"}
+    assert 0 <= summary["percent_mixed_at_13_rev"]["quadrants"] <= 110
+    assert (tmp_path / "rep" / "report.html").stat().st_size > 10_000
+    assert sorted(p.name for p in (tmp_path / "rep").glob("*.png")) == [
+        "smoke-centroids.png", "smoke-cov.png", "smoke-omega.png", "smoke-rate.png", "table1.png"]
+
+
+def test_reproduce_reuses_complete_runs(smoke_run, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for impeller in ("blade", "disc"):
+        shutil.copy(smoke_run, runs / f"fast-{impeller}-quadrants.h5")
+    assert main(["reproduce", "--runs", str(runs), "--out", str(tmp_path / "rep"), "--quiet"]) == 0
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Table 1" in report and "| blade quadrants |" in report
+    assert len(json.loads((tmp_path / "rep" / "summary.json").read_text())) == 2
+
+
+def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
+    assert main(["analyze", str(tmp_path / "missing.h5")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.h5' not found" in err[0]
+    assert main(["bench", "accuracy", "--factors", "nonsense"]) == 2
+    assert "'nonsense' is not one of" in capsys.readouterr().err
