@@ -167,10 +167,24 @@ def _series(states, t: np.ndarray, rpm: float) -> ColouringSeries:
 
 
 def _oscillations(a: RunAnalysis) -> dict[str, tuple[float, float]]:
-    """Dominant frequency [Hz] and amplitude of the quadrant CoV and centroid-radius signals (above 0.5 Hz)."""
+    """Dominant frequency [Hz] and amplitude of the quadrant CoV and centroid-radius signals.
+
+    The mixing trend is removed first by subtracting a running mean over one impeller revolution
+    (which keeps the blade-passing oscillation the paper reports); peaks below half the impeller
+    frequency are ignored.
+    """
+    f_imp = abs(a.rpm) / 60.0
+    if len(a.t) < 16 or f_imp == 0:
+        return {}
+    frame_dt = float(np.median(np.diff(a.t)))
+    width = max(3, round(1.0 / f_imp / frame_dt))
     out = {}
-    if len(a.t) < 16:
-        return out
-    out["quadrant_cov"] = dominant_frequency(a.t, a.series["quadrants"].cov, fmin=0.5)
-    out["centroid_radius"] = dominant_frequency(a.t, np.nanmean(a.centroid_radius_d, axis=1), fmin=0.5)
+    for name, y in (("quadrant_cov", a.series["quadrants"].cov),
+                    ("centroid_radius", np.nanmean(a.centroid_radius_d, axis=1))):
+        if len(y) <= 2 * width:
+            continue
+        trend = np.convolve(y, np.ones(width) / width, mode="valid")
+        start = (width - 1) // 2
+        t = a.t[start:start + len(trend)]
+        out[name] = dominant_frequency(t, y[start:start + len(trend)] - trend, fmin=0.5 * f_imp)
     return out
