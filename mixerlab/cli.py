@@ -26,9 +26,9 @@ from tqdm import tqdm
 from . import bedcache
 from .config import Config, ConfigError
 from .io import RunWriter, load_checkpoint, read_run, save_checkpoint, write_xdmf
-from .protocol import OBSERVABLES, STAGES, Protocol, build_simulator
+from .protocol import OBSERVABLES, STAGES, Protocol
 from .provenance import provenance, run_fingerprint
-from .simulator import SimulationError
+from .simulator import SimulationError, Simulator
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 CHUNK_PARTICLE_STEPS = 2_000_000  # about 0.4 s of stepping on two cores between two looks at the clock
@@ -222,10 +222,7 @@ class _Run:
 def _validate(args: argparse.Namespace) -> tuple[Config, RunPaths, tuple[dict, dict] | None]:
     """The config, the run's paths and the checkpoint to resume (or None); raises on bad input."""
     preset = resolve_preset(args.preset)
-    try:
-        config = Config.from_toml(preset, args.set)
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"preset: cannot read '{preset}' as UTF-8 TOML: {exc}") from None
+    config = Config.from_toml(preset, args.set)
     paths = RunPaths.for_run(args.out or Path(config.output.path or f"runs/{config.name}.h5"))
     if args.resume and args.overwrite:
         raise UsageError("--resume and --overwrite exclude each other: resume a run or replace it")
@@ -250,7 +247,7 @@ def _create_writer(args: argparse.Namespace, protocol: Protocol, paths: RunPaths
 def run_command(args: argparse.Namespace) -> int:
     """`mixerlab run`: validate everything, then run the protocol into the run file."""
     config, paths, resume = _validate(args)
-    protocol = Protocol(config, build_simulator(config))
+    protocol = Protocol(config, Simulator(config))
     sim = protocol.sim
     bed_cache = None if args.no_bed_cache else args.bed_cache
     wall = time.perf_counter()

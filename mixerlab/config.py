@@ -182,7 +182,9 @@ class Config:
         if not path.is_file():
             raise ConfigError(f"preset: file '{path}' not found (give a path to a .toml preset)")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"preset: cannot read '{path}' as UTF-8 TOML: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"preset: '{path}' is not valid TOML: {exc}") from None
         data.setdefault("name", path.stem)

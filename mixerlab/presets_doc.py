@@ -33,7 +33,8 @@ DESCRIPTIONS = {
     "seed": "seed of the fill (lattice jitter and particle diameters), >= 0",
     "gravity_m_s2": "gravitational acceleration along -z [m/s^2]",
     "shell.radius_m": "inner radius R of the vertical cylindrical shell [m]; assumption: 0.070",
-    "shell.height_m": "height of the shell [m] (open top); assumption: 0.080",
+    "shell.height_m": "height of the shell [m]; assumption: 0.080",
+    "shell.lid": "true closes the shell with a lid at height_m; false (the paper's) leaves it open",
     "impeller.type": f"one of {', '.join(IMPELLERS)}",
     "impeller.rpm": "impeller speed [rev/min], finite; 0 or type none skips the spin-up",
     "impeller.direction": "1 = anticlockwise seen from above (the paper's), -1 = clockwise",
@@ -49,6 +50,7 @@ DESCRIPTIONS = {
     "particles.density_kg_m3": "particle density [kg/m^3]",
     "particles.bed_depth_m": "target settled bed depth [m], < shell.height_m; sets the count at solids fraction 0.60",
     "particles.count": "particle count; 0 = from bed_depth_m",
+    "particles.fill_spacing": "fill lattice pitch in units of diameter_max_m, >= 1.1",
     **{f"material.*.{key}": text for key, text in _MATERIAL.items()},
     "numerics.dt_fraction": f"time step as a fraction of the smallest collision time t_c, in (0, {MAX_DT_FRACTION}]",
     "numerics.precision": f"one of {', '.join(PRECISIONS)}",
@@ -57,6 +59,9 @@ DESCRIPTIONS = {
     "numerics.skin_m": "Verlet-list skin [m]",
     "numerics.max_neighbours": "neighbour slots per particle; 0 = a packing bound (grown on overflow)",
     "numerics.reorder_every": "re-sort particles by cell every this many list rebuilds; 0 = never",
+    "guards.max_overlap_fraction": "stop when a contact overlaps more than this fraction of its diameter, in (0, 0.5]",
+    "guards.max_speed_m_s": "stop when a particle is faster [m/s]; 0 = 10 x max(tip, free-fall, initial speed)",
+    "guards.energy_tolerance": "stop when the mechanical energy exceeds the impeller's work by this fraction",
     "protocol.settle_s": "settling time with the impeller at rest [s]",
     "protocol.spinup_revolutions": "impeller revolutions at impeller.rpm before recolouring",
     "protocol.colouring": f"labels set at the end of spin-up: one of {', '.join(COLOURINGS)}",
@@ -113,10 +118,13 @@ steps through the stages below; a frame's `stage` observable is the index in
   presets that differ only in rpm, colouring, run or output share a bed. A run that reuses a bed
   continues bit for bit as if it had settled it, but its file has no frames inside the settle
   stage (only step 0 and the settled bed); the root attribute `bed_cache` says hit, miss or off.
-- Checkpoints (`RUN.ckpt.h5`, atomic) every `output.checkpoint_interval_s` and at the end hold the
-  full state, the stage and the labels; the XDMF sidecar `RUN.xdmf` is refreshed with each.
+- Checkpoints (`RUN.ckpt.h5`, atomic) about every `output.checkpoint_interval_s` (on a frame) and
+  at the end hold the full state, the stage and the labels; the XDMF sidecar `RUN.xdmf` is
+  refreshed with each.
   Ctrl-C (or SIGTERM) writes a checkpoint, closes the file and exits 130 (143); `--resume`
-  continues bit for bit, and refuses a checkpoint or run file from another preset or settings.
+  continues bit for bit, and refuses a checkpoint or run file from another preset or settings
+  (only `guards.*`, `numerics.threads` and `output.path` may differ, so a run stopped by a guard
+  can go on with a wider one).
 - Exit codes: 0 done, 1 simulation failure (diagnosis printed), 2 bad input (nothing written).
 """
 
@@ -142,6 +150,8 @@ def _description(key: str) -> str:
 
 
 def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
     return f'"{value}"' if isinstance(value, str) else repr(value)
 
 

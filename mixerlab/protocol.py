@@ -34,8 +34,8 @@ class Schedule:
 
     Steps 1..settle_end settle (impeller at rest), settle_end+1..spinup_end spin up, the labels
     are set at spinup_end, and the run lasts to run_end. Frames are written at step 0, every
-    frame_every steps and at each stage boundary; checkpoints every checkpoint_every steps and
-    at run_end.
+    frame_every steps and at each stage boundary; checkpoints every checkpoint_every steps (a
+    multiple of frame_every, so each follows a frame) and at run_end.
     """
 
     dt: float
@@ -53,9 +53,10 @@ class Schedule:
         spinup_s = pro.spinup_revolutions * 60.0 / abs(imp.rpm) if turning else 0.0
         settle = round(pro.settle_s / dt)
         spinup = settle + round(spinup_s / dt)
+        frame_every = max(1, round(out.frame_interval_s / dt))
         return cls(dt=dt, settle_end=settle, spinup_end=spinup, run_end=spinup + round(pro.run_s / dt),
-                   frame_every=max(1, round(out.frame_interval_s / dt)),
-                   checkpoint_every=max(1, round(out.checkpoint_interval_s / dt)))
+                   frame_every=frame_every,
+                   checkpoint_every=frame_every * max(1, round(out.checkpoint_interval_s / (frame_every * dt))))
 
     def stage(self, step: int) -> int:
         """Index into STAGES of the stage that step lies in (step 0 is the fill)."""
@@ -99,8 +100,9 @@ def solids_profile(x: np.ndarray, radius: np.ndarray, area_m2: float, dz_m: floa
     z, r = np.asarray(x, float)[:, 2], np.asarray(radius, float)
     edges = np.arange(0.0, float((z + r).max()) + 4 * dz_m, dz_m)  # the top slabs stay empty
     below = np.zeros(len(edges))  # particle volume below each edge [m^3]
-    for lo in range(0, len(z), 16384):
-        zc, rc = z[lo:lo + 16384, None], r[lo:lo + 16384, None]
+    chunk = 16384  # particles at a time: bounds the (chunk, S) temporaries to a few MB
+    for lo in range(0, len(z), chunk):
+        zc, rc = z[lo:lo + chunk, None], r[lo:lo + chunk, None]
         s = np.clip((edges[None, :] - zc) / rc, -1.0, 1.0)  # edge height over radius, from the centre
         below += (math.pi / 3.0 * rc**3 * (1.0 + s) ** 2 * (2.0 - s)).sum(axis=0)
     return 0.5 * (edges[1:] + edges[:-1]), np.diff(below) / (area_m2 * dz_m)
@@ -170,17 +172,23 @@ class Protocol:
         return self.schedule.stage(self.sim.steps)
 
     def begin(self) -> None:
-        """Prepare step 0: recolour at once if there is neither settling nor spin-up."""
+        """Prepare step 0: the impeller's controls, and the labels if there is neither settling nor spin-up."""
+        self._set_controls()
         if self.schedule.spinup_end == 0:
             self.recolour()
 
+    def _set_controls(self) -> None:
+        """The impeller rests until the end of settling, then turns at impeller.rpm."""
+        imp = self.config.impeller
+        self.sim.control.direction = imp.direction
+        self.sim.set_rpm(0.0 if self.sim.steps < self.schedule.settle_end else imp.rpm)
+
     def advance(self, max_steps: int) -> int:
         """Step until the next event or for max_steps, whichever comes first; return the step reached."""
-        sim, sch, imp = self.sim, self.schedule, self.config.impeller
+        sim, sch = self.sim, self.schedule
         start = sim.steps
         target = min(sch.next_event(start), start + max(1, max_steps))
-        sim.control.direction = imp.direction
-        sim.set_rpm(0.0 if start < sch.settle_end else imp.rpm)
+        self._set_controls()
         sim.step(target - start)
         if target == sch.spinup_end:
             self.recolour()

@@ -54,11 +54,12 @@ def digest(data) -> str:
 def run_fingerprint(config: Config) -> str:
     """Fingerprint of everything that shapes a run's trajectory and frames.
 
-    The whole resolved config except output.path and numerics.threads (the file name and the
-    thread count do not change the trajectory), plus the MixerLab version.
+    The whole resolved config except output.path, numerics.threads and the guards (the file name,
+    the thread count and the stop limits do not change the trajectory, so a run stopped by a guard
+    can be resumed with a wider one), plus the MixerLab version.
     """
     from . import __version__
 
     data = config.to_dict()
-    del data["output"]["path"], data["numerics"]["threads"]
+    del data["output"]["path"], data["numerics"]["threads"], data["guards"]
     return digest({"version": __version__, "config": data})

@@ -202,13 +202,15 @@ class Scene:
         return self.particle_particle.friction > 0 or (walls and self.particle_wall.friction > 0)
 
     def domain(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds [m] of the neighbour grid: given, else the shell, else the particles' box padded."""
+        """Bounds [m] of the neighbour grid: given, else the shell (twice its height when open),
+        else the particles' box padded."""
         r_max = float(self.radius.max())
         if self.domain_lo is not None and self.domain_hi is not None:
             return np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
-        if self.shell is not None:
+        if self.shell is not None:  # an open shell gets headroom: the blade's start throws a few spheres up
             R, H = self.shell.radius, self.shell.height
-            return np.array([-R - r_max, -R - r_max, -r_max]), np.array([R + r_max, R + r_max, H])
+            top = H if self.shell.lid else 2 * H
+            return np.array([-R - r_max, -R - r_max, -r_max]), np.array([R + r_max, R + r_max, top])
         lo, hi = self.x.min(axis=0), self.x.max(axis=0)
         pad = 0.5 * (hi - lo).max() + 20 * r_max
         lo, hi = lo - pad, hi + pad

@@ -295,6 +295,7 @@ class Simulator:
         s = self.state
         arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall")}
         arrays["impeller_work"] = np.array(s.impeller_work[None])
+        arrays["max_overlap"] = np.array(s.max_overlap[None])
         return arrays
 
     def _restore(self, saved: dict) -> None:
@@ -302,6 +303,7 @@ class Simulator:
         for name in ("x", "v", "omega", "x_ref", "nbr_n", "xi_wall"):
             getattr(s, name).from_numpy(saved[name])
         s.impeller_work[None] = float(saved.get("impeller_work", 0.0))
+        s.max_overlap[None] = float(saved.get("max_overlap", 0.0))
         k = min(saved["nbr"].shape[2], s.slots)
         nbr = np.zeros(s.nbr.shape, np.int32)
         nbr[:, :, :k] = saved["nbr"][:, :, :k]

@@ -1,4 +1,5 @@
 """Config validation over a table of bad inputs; the shipped presets; docs/PRESETS.md is generated."""
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -28,7 +29,7 @@ BAD_SETTINGS = [
     ("impeller.blade_floor_clearance_m=-0.001", "impeller.blade_floor_clearance_m", ">= 0"),
     ("impeller.rpm=nan", "impeller.rpm", "finite"),
     ("impeller.rpm=inf", "impeller.rpm", "finite"),
-    ("numerics.dt_fraction=0.2", "numerics.dt_fraction", "(0, 0.125]"),
+    ("numerics.dt_fraction=0.2", "numerics.dt_fraction", "collision time t_c"),
     ("impeller.type=paddle", "impeller.type", "blade, disc, none"),
     ("protocol.colouring=stripes", "protocol.colouring", "quadrants, annuli, layers"),
     ("protocol.settle_s=-1", "protocol.settle_s", ">= 0"),
@@ -92,11 +93,21 @@ def test_paper_presets_are_the_paper(impeller, colouring):
 
 
 @pytest.mark.parametrize("case", ["blade-quadrants", "blade-annuli", "disc-quadrants", "disc-annuli"])
-def test_fast_presets_differ_from_the_paper_only_in_particle_size_and_fit_the_budget(case):
+def test_fast_presets_are_the_paper_with_coarser_stiffer_particles_and_fit_the_budget(case):
     fast, paper = _load(f"fast-{case}"), _load(f"paper-{case}")
-    assert fast.replace(name=paper.name, particles=paper.particles, output=paper.output) == paper
-    assert fast.particles.diameter_max_m / fast.particles.diameter_min_m == pytest.approx(
-        paper.particles.diameter_max_m / paper.particles.diameter_min_m, rel=1e-3)
+    assert fast.replace(name=paper.name, particles=paper.particles, material=paper.material,
+                        impeller=paper.impeller, output=paper.output) == paper
+    fp, pp = fast.particles, paper.particles
+    scale = fp.diameter_min_m / pp.diameter_min_m
+    gap = fast.impeller.blade_wall_clearance_m  # the same blade-wall gap in particle diameters
+    assert gap / fp.diameter_min_m == pytest.approx(paper.impeller.blade_wall_clearance_m / pp.diameter_min_m, rel=0.02)
+    assert replace(fast.impeller, blade_wall_clearance_m=0) == replace(paper.impeller, blade_wall_clearance_m=0)
+    assert fp.diameter_max_m / pp.diameter_max_m == pytest.approx(scale, rel=1e-9)  # the same spread
+    assert replace(fp, diameter_min_m=0, diameter_max_m=0) == replace(pp, diameter_min_m=0, diameter_max_m=0)
+    for kind in ("particle_particle", "particle_wall"):  # k_n scales like d: overlaps stay the paper's
+        f, p = getattr(fast.material, kind), getattr(paper.material, kind)
+        assert f.stiffness_n_N_m / p.stiffness_n_N_m == pytest.approx(scale, rel=1e-9)
+        assert replace(f, stiffness_n_N_m=0) == replace(p, stiffness_n_N_m=0)
     scene = Scene.from_config(fast)
     steps = Schedule.from_config(fast, scene.time_step()).run_end
     assert steps * scene.n / presets_doc.PARTICLE_STEPS_PER_S <= 12 * 60  # whole protocol on two cores

@@ -109,7 +109,7 @@ def test_speed_guard_uses_the_impeller_tip_speed():
     blade = Blade(tip_radius=0.009, height=0.005, thickness=0.002)
     scene = Scene.from_arrays([[0.005, 0.005, 0.01]], radii=R, shell=Shell(0.01, 0.03), impeller=blade, rpm=100.0)
     sim = Simulator(scene)
-    fall = math.sqrt(2 * 9.81 * (0.03 + R))
+    fall = math.sqrt(2 * 9.81 * (2 * 0.03 + R))  # an open shell's grid reaches twice its height
     assert sim.speed_limit() == pytest.approx(10 * fall)
     sim.set_rpm(30000.0)
     assert sim.speed_limit() == pytest.approx(10 * 30000 * 2 * math.pi / 60 * 0.009)

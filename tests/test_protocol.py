@@ -1,0 +1,105 @@
+"""The protocol's stages and schedule, the bed measurement, the fill, and one real settle."""
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mixerlab.config import Config
+from mixerlab.fill import fill_shell
+from mixerlab.io import read_run
+from mixerlab.protocol import FILL, RECOLOUR, RUN, SETTLE, SPINUP, Schedule, colour_labels, measure_bed
+
+PRESETS = Path(__file__).resolve().parent.parent / "presets"
+
+
+def test_schedule_cuts_the_stages_into_steps():
+    config = Config.from_dict({"impeller": {"rpm": 60.0}, "protocol": {"settle_s": 1.0, "spinup_revolutions": 2.0,
+                                                                       "run_s": 3.0},
+                               "output": {"frame_interval_s": 0.25, "checkpoint_interval_s": 0.4}})
+    s = Schedule.from_config(config, dt=0.01)
+    assert (s.settle_end, s.spinup_end, s.run_end) == (100, 300, 600)  # 2 rev at 60 rpm = 2 s
+    assert (s.frame_every, s.checkpoint_every) == (25, 50)  # checkpoints on frames, about every 0.4 s
+    assert [s.stage(k) for k in (0, 1, 100, 101, 299, 300, 301, 600)] == [
+        FILL, SETTLE, SETTLE, SPINUP, SPINUP, RECOLOUR, RUN, RUN]
+    assert s.next_event(0) == 25 and s.next_event(25) == 50 and s.next_event(99) == 100 and s.next_event(599) == 600
+    assert s.is_frame(0) and s.is_frame(300) and not s.is_frame(301) and s.is_frame(600)
+    assert not s.is_checkpoint(0) and s.is_checkpoint(50) and s.is_checkpoint(600) and not s.is_checkpoint(125)
+
+
+def test_schedule_skips_the_spinup_when_the_impeller_does_not_turn():
+    for impeller in ({"type": "none"}, {"rpm": 0.0}):
+        s = Schedule.from_config(Config.from_dict({"impeller": impeller}), dt=0.01)
+        assert s.spinup_end == s.settle_end == 100 and s.stage(100) == RECOLOUR
+
+
+def _cubic_bed(layers: int, side: int, r: float):
+    """Spheres of radius r on a simple cubic lattice side x side x layers from the floor."""
+    a = 2 * r
+    g = (np.arange(side) + 0.5) * a - side * a / 2
+    gx, gy, gz = np.meshgrid(g, g, (np.arange(layers) + 0.5) * a, indexing="ij")
+    return np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()]), side * a / math.sqrt(math.pi)
+
+
+def test_measure_bed_on_a_cubic_lattice():
+    r = 0.001
+    x, radius_equal_area = _cubic_bed(layers=12, side=30, r=r)
+    bed = measure_bed(x, np.full(len(x), r), radius_equal_area)  # cross-section = the lattice's square
+    assert bed.solids_fraction == pytest.approx(math.pi / 6, rel=0.01)
+    assert bed.depth_m == pytest.approx(12 * 2 * r, abs=0.5 * r)
+    thrown = np.vstack([x, [[0, 0, 0.05], [0.01, 0, 0.06], [0, 0.01, 0.04]]])  # a few particles in flight
+    again = measure_bed(thrown, np.full(len(thrown), r), radius_equal_area)
+    assert again.depth_m == pytest.approx(bed.depth_m, abs=0.5 * r)
+
+
+def test_colour_labels():
+    x = np.array([[0.01, 0.001, 0.001], [-0.001, 0.01, 0.005], [-0.01, -0.001, 0.009], [0.001, -0.01, 0.019]])
+    assert colour_labels("quadrants", x, 0.02, 0.02, 0.0).tolist() == [0, 1, 2, 3]
+    assert colour_labels("quadrants", x, 0.02, 0.02, 4 * math.pi + 0.5 * math.pi).tolist() == [3, 0, 1, 2]
+    assert colour_labels("annuli", x * [1, 1, 0] * 1.9, 0.02, 0.02, 0.0).tolist() == [3, 3, 3, 3]
+    assert colour_labels("layers", x, 0.02, 0.02, 0.0).tolist() == [0, 1, 1, 3]
+
+
+@pytest.mark.parametrize("preset", ["classroom", "smoke"])
+def test_fill_has_no_overlapping_pair_and_clears_the_walls(preset):
+    config = Config.from_toml(PRESETS / f"{preset}.toml")
+    x, r = fill_shell(config, np.random.default_rng(config.seed))
+    for lo in range(0, len(x), 500):  # brute force over all pairs
+        d = np.linalg.norm(x[lo:lo + 500, None, :] - x[None, :, :], axis=2)
+        gap = d - (r[lo:lo + 500, None] + r[None, :])
+        gap[np.arange(len(gap)), lo + np.arange(len(gap))] = np.inf
+        assert gap.min() > 0
+    assert (x[:, 2] > r).all() and (np.hypot(x[:, 0], x[:, 1]) + r < config.shell.radius_m).all()
+    blade = config.impeller
+    inside = (np.abs(x[:, 1]) < 0.5 * blade.blade_thickness_m + r) & (x[:, 2] < blade.blade_height_m + r)
+    assert not inside.any()  # the blade lies along x at angle 0
+
+
+def test_settled_bed_reaches_the_target_depth(tmp_path):
+    """SLOW (5-15 s on two shared cores): ~1800 spheres of 3 mm settle for 0.15 s in a 60 mm shell,
+    run through `mixerlab run` in a fresh process (a second Simulator in one process recompiles)."""
+    preset = tmp_path / "settle.toml"
+    preset.write_text(
+        "[shell]\nradius_m = 0.030\nheight_m = 0.060\n"
+        "[impeller]\nblade_height_m = 0.006\nblade_thickness_m = 0.003\n"
+        "[particles]\ndiameter_min_m = 0.00285\ndiameter_max_m = 0.00315\nbed_depth_m = 0.015\n"
+        "[protocol]\nsettle_s = 0.15\nspinup_revolutions = 0.0\nrun_s = 0.0\n")
+    out = tmp_path / "settle.h5"
+    env = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false")
+    done = subprocess.run([sys.executable, "-m", "mixerlab.cli", "run", str(preset), "--out", str(out),
+                           "--no-bed-cache"], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    run = read_run(out)
+    settled = int(np.nonzero(run.observables["stage"] == SETTLE)[0][-1])
+    depth = run.observables["bed_depth_m"][settled]
+    assert f"settled bed: depth {1e3 * depth:.2f} mm (target 15.00 mm)" in done.stderr
+    assert abs(depth - 0.015) < 0.003  # within one diameter
+    assert 0.5 < run.observables["solids_fraction"][settled] < 0.64
+    assert run.observables["kinetic_energy_J"][settled] < 1e-5  # at rest: ~1e-3 of the fill's potential energy drop
+    frame = run.frame(settled)
+    bed = measure_bed(frame.x, frame.radius, 0.030)  # radii stored as float32 in the run file
+    assert bed.depth_m == pytest.approx(depth, rel=1e-6)
+    assert bed.solids_fraction == pytest.approx(run.observables["solids_fraction"][settled], rel=1e-6)
