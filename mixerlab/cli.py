@@ -265,6 +265,11 @@ def run_command(args: argparse.Namespace) -> int:
             if resume is None:
                 run.start(bed)
             code = run.go(stop, bed_cache)
+    except SimulationError as exc:
+        kept = f"{paths.run} keeps {writer.n_frames} good frames"
+        if paths.checkpoint.exists():
+            kept += f" and {paths.checkpoint} the last checkpoint (continue with --resume, e.g. with a wider guard)"
+        raise SimulationError(f"{exc}. {kept}") from None
     finally:
         run.close()
     write_xdmf(paths.run, paths.xdmf)

@@ -222,3 +222,13 @@ def test_resume_file_from_another_preset_is_refused(reference, tmp_path, monkeyp
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "resume file from another preset" in err
     assert _tree(tmp_path) == before
+
+
+def test_guard_stop_exits_1_and_keeps_the_good_frames(tmp_path, capsys):
+    """A run the overlap guard stops exits 1 with the diagnosis and leaves a readable file of good frames."""
+    out = tmp_path / "rpm1000.h5"
+    assert main(["run", "presets/hard/rpm-1000.toml", "--out", str(out), "--quiet", "--no-bed-cache"]) == 1
+    err = capsys.readouterr().err
+    assert "simulation failed: overlap guard:" in err and "good frames" in err and "Traceback" not in err
+    run = read_run(out)
+    assert run.n_frames >= 2 and np.isfinite(run.positions[-1]).all()
