@@ -14,6 +14,15 @@ from .report import COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis 
 CLASS_COLOURS = ("#e6b800", "#d62728", "#7f7f7f", "#1f77b4")  # the paper's yellow, red, white, blue
 
 
+def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
+    """Label one-panel figure's axes, add the legend and save it."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -44,11 +53,7 @@ def rate_figure(a: RunAnalysis, path: Path) -> Path:
     for c, style in zip(COLOURINGS, ("-", "--")):
         ax.plot(a.revolutions, a.series[c].rate_per_revolution, style, label=c)
     ax.axhline(0, color="0.6", lw=0.8)
-    ax.set_xlabel("revolutions after recolour")
-    ax.set_ylabel("mixing rate [% mixed / rev]")
-    ax.set_title(f"{a.impeller}: mixing rate")
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, "revolutions after recolour", "mixing rate [% mixed / rev]", f"{a.impeller}: mixing rate", path)
 
 
 def centroid_figure(a: RunAnalysis, path: Path) -> Path:
@@ -56,11 +61,7 @@ def centroid_figure(a: RunAnalysis, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for k in range(a.centroid_radius_d.shape[1]):
         ax.plot(a.revolutions, a.centroid_radius_d[:, k], color=CLASS_COLOURS[k], label=f"quadrant {k + 1}")
-    ax.set_xlabel("revolutions after recolour")
-    ax.set_ylabel("centroid radius [d]")
-    ax.set_title(f"{a.impeller}: quadrant centroids")
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, "revolutions after recolour", "centroid radius [d]", f"{a.impeller}: quadrant centroids", path)
 
 
 def omega_figure(a: RunAnalysis, path: Path) -> Path:
@@ -70,12 +71,8 @@ def omega_figure(a: RunAnalysis, path: Path) -> Path:
     ax.plot(a.omega_r[ok], a.omega[ok], "o-", ms=3, color="k", label=f"particles (last {a.omega_window_s:.1f} s)")
     ax.axhline(a.knight_omega, ls="--", color="#d62728", label=r"Knight $\omega_D=\sqrt{7g/9R}$")
     ax.axhline(abs(a.rpm) * 2 * np.pi / 60, ls=":", color="0.4", label="impeller")
-    ax.set_xlabel("r / R")
-    ax.set_ylabel(r"$\omega$ [rad/s]")
     ax.set_xlim(0, 1)
-    ax.set_title(f"{a.impeller}: angular velocity profile")
-    ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _finish(fig, ax, "r / R", r"$\omega$ [rad/s]", f"{a.impeller}: angular velocity profile", path)
 
 
 def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
