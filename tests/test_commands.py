@@ -41,3 +41,5 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
     assert len(err) == 1 and "missing.h5' not found" in err[0]
     assert main(["bench", "accuracy", "--factors", "nonsense"]) == 2
     assert "'nonsense' is not one of" in capsys.readouterr().err
+    assert main(["serve", "no-such-preset"]) == 2
+    assert "preset: file 'no-such-preset' not found" in capsys.readouterr().err
