@@ -45,8 +45,15 @@ def test_refused_cases(name, key):
 
 
 def test_dt_refusal_names_tc_and_dt():
+    """t_c of the lightest pair: two 2.9 mm spheres (2500 kg/m^3, k_n = 2000 N/m, e = 0.9)."""
+    import math
+
+    from mixerlab.config import collision_time
+
+    m = 2500 * math.pi / 6 * 0.0029**3
+    t_c = collision_time(2000.0, 0.9, m / 2)
     r = run_named("dt-above-limit")
-    assert "t_c = 0.0003971 s" in r.message and "dt = 5.163e-05 s" in r.message
+    assert f"t_c = {t_c:.4g} s" in r.message and f"dt = {0.13 * t_c:.4g} s" in r.message
 
 
 def test_levitation_paper_parameters_and_e1():
