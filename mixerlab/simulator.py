@@ -152,6 +152,7 @@ class Simulator:
         self.t = 0.0
         self.steps = 0
         self.labels = scene.labels.copy()
+        self._initial_speed = float(np.sqrt((scene.v**2).sum(axis=1)).max())  # [m/s], for the speed guard
         self._ids = np.arange(scene.n)  # slot k holds the particle scene index ids[k]
         self._rebuilds = 0
         self._wall_seconds = 0.0
@@ -426,8 +427,7 @@ class Simulator:
         lo, hi = self.domain
         tip = sc.impeller.tip_radius if isinstance(sc.impeller, Blade) else sc.impeller.radius if isinstance(sc.impeller, Disc) else 0.0
         fall = math.sqrt(2.0 * float(np.linalg.norm(sc.gravity)) * float(hi[2] - lo[2]))
-        initial = float(np.sqrt((sc.v**2).sum(axis=1)).max())
-        return 10.0 * max(abs(self.control.spin) * tip, fall, initial, 0.1)
+        return 10.0 * max(abs(self.control.spin) * tip, fall, self._initial_speed, 0.1)
 
     def _diagnose(self, status: np.ndarray, speed_limit: float) -> str:
         flags = int(status[st.FLAGS])
