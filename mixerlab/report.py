@@ -25,7 +25,7 @@ from .analysis import (
     rate_per_revolution,
 )
 from .io import read_run
-from .protocol import COLOUR_CLASSES, colour_labels, measure_bed
+from .protocol import COLOUR_CLASSES, RECOLOUR, colour_labels, measure_bed
 
 COLOURINGS = ("quadrants", "annuli")
 PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
@@ -142,8 +142,6 @@ def _recolour_frame(run) -> int | None:
     """First frame at or after the end of spin-up (stage observable >= run), else the first labelled frame."""
     stage = run.observables.get("stage")
     if stage is not None:
-        from .protocol import RECOLOUR
-
         hits = np.flatnonzero(np.asarray(stage) >= RECOLOUR)
         if len(hits):
             return int(hits[0])
