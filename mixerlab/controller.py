@@ -546,7 +546,6 @@ class Controller:
         self._settle()
         if wanted != self.impeller and self.phase in ("running", "paused"):
             self._switch(wanted)
-            self._publish(force=True)
 
     def _settle(self) -> None:
         sim, config = self.sim, self.config
@@ -652,6 +651,7 @@ class Controller:
         self._step_wall = None
         self.timings["switch_s"] = time.perf_counter() - start
         self.timings["switch_built"] = built
+        self._publish(force=True)  # the first snapshot of the new impeller is the state at the switch
 
     # ----- stepping and measuring ----------------------------------------------------------
     def _chunk(self, n: int, ramp: bool = True) -> None:
