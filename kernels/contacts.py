@@ -1,60 +1,87 @@
-"""Particle-particle contact forces, gathered: each particle sums its own contacts and writes only
-its own force and torque (no atomics on floats, so runs are bit-identical at any thread count).
+"""Particle-particle contact forces, each pair once, gathered without atomics on floats (so runs
+are bit-identical at any thread count).
 
-Per particle fields: x, v, omega (N, 3) [m, m/s, rad/s]; radius (N,) [m]; mass (N,) [kg];
-force, torque (N, 3) [N, N m] (overwritten). Lists as in neighbours.py; status as in status.py;
-max_overlap (0-d) running maximum of overlap / (r_i + r_j) (the host resets it); a contact beyond
-overlap_limit flags OVERLAP.
+m (Model) and s (State) as in mixerlab/simulator.py. The list row of particle i holds its partners
+j > i: s.nbr[cur, i, :s.nbr_n[cur, i]] (half lists); s.xi[cur, i, a] is the tangential spring of
+slot a [m], seen from i. Bit a % 32 of s.touch[i, a // 32] is set when slot a touches (at the last
+pass, or may: the neighbour build sets every bit), so an opened contact drops its spring with one
+write, not one per step. First pass (pair_sum): the row owner evaluates each of its pairs and
+keeps the force on itself, s.pf[i, a] [N], and n x f, s.pc[i, a] [N] (n from j to i). Second pass
+(reverse_sum): each particle adds, in a fixed order, the pairs of the rows it appears in
+(s.rev[i, :s.rev_n[i]], flat slots k * K + b): the force -pf and, as the torque on either sphere of
+a pair is -r n x f, the same n x f.
 """
 import taichi as ti
 
-from . import status as st
 from .law import spring_dashpot
 
 
-@ti.kernel
-def pair_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius: ti.template(),
-                mass: ti.template(), nbr: ti.template(), nbr_n: ti.template(), xi: ti.template(),
-                force: ti.template(), torque: ti.template(), status: ti.template(),
-                max_overlap: ti.template(), cur: int, overlap_limit: float, k_n: float, zeta_n: float, k_t: float,
-                zeta_t: float, mu: float, dt: float, friction: ti.template(), guards: ti.template()):
-    """Force and torque on each particle from its touching neighbours; opened contacts drop xi."""
-    status[st.CONTACTS] = 0
-    for i in x:
-        f_i = ti.Vector([0.0, 0.0, 0.0])
-        t_i = ti.Vector([0.0, 0.0, 0.0])
-        worst = 0.0
-        touching = 0
-        for a in range(nbr_n[cur, i]):
-            j = nbr[cur, i, a]
-            d = x[i] - x[j]
-            reach = radius[i] + radius[j]
-            dist2 = d.norm_sqr()
-            if dist2 < reach * reach:
-                dist = ti.sqrt(dist2)
-                n = ti.Vector([0.0, 0.0, 1.0])
-                if dist > 0:
-                    n = d / dist
-                delta = reach - dist
-                v_rel = v[i] - v[j] - (radius[i] * omega[i] + radius[j] * omega[j]).cross(n)
-                m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
-                h = ti.Vector([0.0, 0.0, 0.0])
-                if ti.static(friction):
-                    h = xi[cur, i, a]
-                f, h = spring_dashpot(n, delta, v_rel, m_eff, h, k_n, zeta_n, k_t, zeta_t, mu, dt, friction)
-                if ti.static(friction):
-                    xi[cur, i, a] = h
-                f_i += f
-                t_i -= radius[i] * n.cross(f)
-                worst = ti.max(worst, delta / reach)
-                touching += 1
-            elif ti.static(friction):
-                xi[cur, i, a] = ti.Vector([0.0, 0.0, 0.0])
-        force[i] = f_i
-        torque[i] = t_i
-        ti.atomic_max(max_overlap[None], worst)
-        ti.atomic_add(status[st.CONTACTS], touching)
-        if ti.static(guards):
-            if worst > overlap_limit:
-                ti.atomic_or(status[st.FLAGS], st.OVERLAP)
-                ti.atomic_min(status[st.PARTICLE], i)
+@ti.func
+def pair_sum(i, m: ti.template(), s: ti.template(), cur, dt):
+    """(force [N], sum of n x f [N], largest overlap / (r_i + r_j), touching partners) of the pairs
+    in particle i's row; each touching slot's force and n x f into s.pf, s.pc, its bit into s.touch."""
+    pp = m.pp[None]
+    k_n, b_n, k_t, b_t, mu = pp[0], pp[1], pp[2], pp[3], pp[4]
+    x_i, v_i, w_i = s.x[i], s.v[i], s.omega[i]
+    r_i, m_i = m.radius[i], m.mass[i]
+    f_i = ti.Vector([0.0, 0.0, 0.0])
+    c_i = ti.Vector([0.0, 0.0, 0.0])
+    worst = 0.0
+    touching = 0
+    was = 0  # touch bits of the current 32-slot word, from the last pass
+    now = 0  # and from this one
+    row = s.nbr_n[cur, i]
+    for a in range(row):
+        bit = a & 31
+        if bit == 0:
+            was = s.touch[i, a >> 5]
+            now = 0
+        j = s.nbr[cur, i, a]
+        d = x_i - s.x[j]
+        reach = r_i + m.radius[j]
+        dist2 = d.norm_sqr()
+        if dist2 < reach * reach:
+            dist = ti.sqrt(dist2)
+            n = ti.Vector([0.0, 0.0, 1.0])
+            if dist > 0:
+                n = d / dist
+            delta = reach - dist
+            v_rel = v_i - s.v[j] - (r_i * w_i + m.radius[j] * s.omega[j]).cross(n)
+            m_j = m.mass[j]
+            root_m = ti.sqrt(m_i * m_j / (m_i + m_j))
+            h = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(m.friction):
+                h = s.xi[cur, i, a]
+            f, h = spring_dashpot(n, delta, v_rel, root_m, h, k_n, b_n, k_t, b_t, mu, dt, m.friction)
+            if ti.static(m.friction):
+                s.xi[cur, i, a] = h
+            c = n.cross(f)
+            s.pf[i, a] = f
+            s.pc[i, a] = c
+            f_i += f
+            c_i += c
+            now |= 1 << bit
+            worst = ti.max(worst, delta / reach)
+            touching += 1
+        elif ti.static(m.friction):
+            if (was >> bit) & 1:
+                s.xi[cur, i, a] = ti.Vector([0.0, 0.0, 0.0])
+        if bit == 31 or a == row - 1:
+            s.touch[i, a >> 5] = now
+    return f_i, c_i, worst, touching
+
+
+@ti.func
+def reverse_sum(i, s: ti.template()):
+    """(force [N], sum of n x f [N]) on particle i from the touching pairs of the rows it is in."""
+    K = ti.static(s.nbr.shape[2])
+    f_i = ti.Vector([0.0, 0.0, 0.0])
+    c_i = ti.Vector([0.0, 0.0, 0.0])
+    for e in range(s.rev_n[i]):
+        slot = s.rev[i, e]
+        k = slot // K
+        b = slot - k * K
+        if (s.touch[k, b >> 5] >> (b & 31)) & 1:
+            f_i -= s.pf[k, b]
+            c_i += s.pc[k, b]
+    return f_i, c_i

@@ -1,30 +1,50 @@
 """Boundary forces, analytic: floor plane z = 0, cylindrical shell r = R, blade plates, disc.
 
-Exact closest points, no meshes. The impeller turns at `spin` [rad/s] about +z and sits at
-`angle` [rad]; a wall point q moves at spin * (-q_y, q_x, 0). Wall contacts use the contact law
-with m_eff = m and keep their own tangential spring per wall slot in xi_wall (N, W, 3):
-slot 0 floor, 1 shell, 2 lid (plane z = lid_height), 3 + k blade plate k (plates = 0 without a blade; full plates span the
-diameter, so they sit pi/plates apart, half plates 2 pi/plates apart). Branches for absent walls are compiled out.
+Exact closest points, no meshes. The impeller turns at `spin` [rad/s] about +z; a wall point q
+moves at spin * (-q_y, q_x, 0). Wall contacts use the contact law with m_eff = m and keep their
+own tangential spring per wall slot in s.xi_wall (N, W, 3): slot 0 floor, 1 shell, 2 lid (plane
+z = lid_height), 3 + k blade plate k (plates = 0 without a blade; full plates span the diameter,
+so they sit pi/plates apart, half plates 2 pi/plates apart). Which walls exist, m.walls
+(WallKinds), is compiled in; where they are, m.wall[None], is read at run time.
 """
 import math
+from dataclasses import dataclass
 
 import taichi as ti
 
-from . import status as st
 from .law import spring_dashpot
 
 NONE, BLADE, DISC = 0, 1, 2
 
 
+# where the walls are [m], entries of the vector m.wall[None]: shell radius, lid height, disc
+# radius, and the blade plate box BLADE_LO..BLADE_TIP along its axis, +-BLADE_HALF_THICK across,
+# BLADE_Z0..BLADE_Z1 high
+SHELL_RADIUS, LID_HEIGHT, DISC_RADIUS, BLADE_LO, BLADE_TIP, BLADE_HALF_THICK, BLADE_Z0, BLADE_Z1 = range(8)
+WALL_SIZE = 8
+
+
+@dataclass(frozen=True)
+class WallKinds:
+    """Which walls exist (compiled in: an absent wall costs nothing)."""
+
+    floor: bool
+    shell: bool
+    lid: bool
+    impeller: int  # NONE, BLADE or DISC
+    plates: int
+    full_plates: bool
+
+
 @ti.func
-def blade_contact(p, r, angle, lo, tip, half_thick, z0, z1):
+def blade_contact(p, r, c, s, lo, tip, half_thick, z0, z1):
     """Closest point of one blade plate to a sphere (centre p, radius r) in world coordinates.
 
-    The plate spans `lo..tip` along its axis at `angle`, +-half_thick across it, z0..z1 in height.
+    The plate spans `lo..tip` along its axis, at the angle of cosine c and sine s, +-half_thick
+    across it, z0..z1 in height.
     Returns (overlap [m], unit normal from the plate to the sphere, contact point on the plate).
     A centre inside the plate is pushed out through the nearest face.
     """
-    c, s = ti.cos(angle), ti.sin(angle)
     q = ti.Vector([p[0] * c + p[1] * s, -p[0] * s + p[1] * c, p[2]])  # plate frame
     box_lo = ti.Vector([lo, -half_thick, z0])
     box_hi = ti.Vector([tip, half_thick, z1])
@@ -61,76 +81,67 @@ def blade_contact(p, r, angle, lo, tip, half_thick, z0, z1):
     return delta, n, point
 
 
-@ti.kernel
-def wall_forces(x: ti.template(), v: ti.template(), omega: ti.template(), radius: ti.template(),
-                mass: ti.template(), xi_wall: ti.template(), force: ti.template(), torque: ti.template(),
-                max_overlap: ti.template(), status: ti.template(), impeller_work: ti.template(),
-                overlap_limit: float, k_n: float, zeta_n: float, k_t: float, zeta_t: float, mu: float, dt: float,
-                spin: float, angle: float, shell_radius: float, lid_height: float, disc_radius: float,
-                blade_lo: float, blade_tip: float, blade_half_thick: float, blade_z0: float, blade_z1: float,
-                floor: ti.template(), shell: ti.template(), lid: ti.template(), impeller: ti.template(), plates: ti.template(),
-                full_plates: ti.template(), friction: ti.template(), guards: ti.template()):
-    """Add the wall forces and torques to force/torque (each particle writes only its own), and the
-    work the impeller does on the particles in this step, sum of F . v_wall dt [J], to impeller_work
-    (a float64 0-d field; a diagnostic only, so its summation order does not matter)."""
-    for i in x:
-        p = x[i]
-        r = radius[i]
-        m = mass[i]
-        f_i = ti.Vector([0.0, 0.0, 0.0])
-        t_i = ti.Vector([0.0, 0.0, 0.0])
-        worst = 0.0
-        power = 0.0
-        for slot in ti.static(range(3 + plates)):
+@ti.func
+def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
+    """(force [N], torque [N m], largest overlap / (2 r), power of the impeller [W]) of particle i
+    from the walls of m, with the impeller at the angle whose cosine and sine are cos_a, sin_a.
+    Bit `slot` of s.wall_touch[i] is set when that wall touched at the last pass."""
+    pw = m.pw[None]
+    k_n, b_n, k_t, b_t, mu = pw[0], pw[1], pw[2], pw[3], pw[4]
+    geo = m.wall[None]
+    p = s.x[i]
+    r = m.radius[i]
+    root_m = ti.sqrt(m.mass[i])  # a wall has m_eff = m
+    f_i = ti.Vector([0.0, 0.0, 0.0])
+    t_i = ti.Vector([0.0, 0.0, 0.0])
+    worst = 0.0
+    power = 0.0
+    was = 0
+    now = 0
+    if ti.static(m.friction):
+        was = s.wall_touch[i]
+    for slot in ti.static(range(3 + m.walls.plates)):
+        if ti.static((slot == 0 and m.walls.floor) or (slot == 1 and m.walls.shell) or (slot == 2 and m.walls.lid) or slot >= 3):
             delta = 0.0
             n = ti.Vector([0.0, 0.0, 1.0])
             wall_v = ti.Vector([0.0, 0.0, 0.0])
-            active = False
-            if ti.static(slot == 0 and floor):
-                active = True
+            if ti.static(slot == 0):
                 delta = r - p[2]
-                if ti.static(impeller == DISC):
-                    if p[0] * p[0] + p[1] * p[1] < disc_radius * disc_radius:
+                if ti.static(m.walls.impeller == DISC):
+                    if p[0] * p[0] + p[1] * p[1] < geo[DISC_RADIUS] * geo[DISC_RADIUS]:
                         wall_v = spin * ti.Vector([-p[1], p[0], 0.0])
-            if ti.static(slot == 1 and shell):
-                active = True
+            if ti.static(slot == 1):
                 rxy = ti.sqrt(p[0] * p[0] + p[1] * p[1])
-                delta = rxy + r - shell_radius
+                delta = rxy + r - geo[SHELL_RADIUS]
                 if rxy > 0:
                     n = ti.Vector([-p[0] / rxy, -p[1] / rxy, 0.0])
-            if ti.static(slot == 2 and lid):
-                active = True
-                delta = p[2] + r - lid_height
+            if ti.static(slot == 2):
+                delta = p[2] + r - geo[LID_HEIGHT]
                 n = ti.Vector([0.0, 0.0, -1.0])
-            if ti.static(slot >= 3 and impeller == BLADE):
-                active = True
-                plate_angle = angle + ti.static((slot - 3) * (1.0 if full_plates else 2.0) * math.pi / plates)
-                delta, n, point = blade_contact(p, r, plate_angle, blade_lo, blade_tip, blade_half_thick,
-                                                blade_z0, blade_z1)
+            if ti.static(slot >= 3):
+                phi = ti.static((slot - 3) * (1.0 if m.walls.full_plates else 2.0) * math.pi / m.walls.plates)
+                c = cos_a * ti.static(math.cos(phi)) - sin_a * ti.static(math.sin(phi))
+                sn = sin_a * ti.static(math.cos(phi)) + cos_a * ti.static(math.sin(phi))
+                delta, n, point = blade_contact(p, r, c, sn, geo[BLADE_LO], geo[BLADE_TIP], geo[BLADE_HALF_THICK],
+                                                geo[BLADE_Z0], geo[BLADE_Z1])
                 wall_v = spin * ti.Vector([-point[1], point[0], 0.0])
-            if ti.static((slot == 0 and floor) or (slot == 1 and shell) or (slot == 2 and lid) or slot >= 3):
-                if active and delta > 0:
-                    v_rel = v[i] - r * omega[i].cross(n) - wall_v
-                    h = ti.Vector([0.0, 0.0, 0.0])
-                    if ti.static(friction):
-                        h = xi_wall[i, slot]
-                    f, h = spring_dashpot(n, delta, v_rel, m, h, k_n, zeta_n, k_t, zeta_t, mu, dt, friction)
-                    if ti.static(friction):
-                        xi_wall[i, slot] = h
-                    f_i += f
-                    t_i -= r * n.cross(f)
-                    worst = ti.max(worst, delta / (2.0 * r))
-                    if ti.static(impeller != NONE):
-                        power += f.dot(wall_v)
-                elif ti.static(friction):
-                    xi_wall[i, slot] = ti.Vector([0.0, 0.0, 0.0])
-        force[i] += f_i
-        torque[i] += t_i
-        ti.atomic_max(max_overlap[None], worst)
-        if ti.static(impeller != NONE):
-            if power != 0.0:
-                ti.atomic_add(impeller_work[None], ti.cast(power * dt, ti.f64))
-        if ti.static(guards):
-            if worst > overlap_limit:
-                ti.atomic_or(status[st.FLAGS], st.OVERLAP)
-                ti.atomic_min(status[st.PARTICLE], i)
+            if delta > 0:
+                v_rel = s.v[i] - r * s.omega[i].cross(n) - wall_v
+                h = ti.Vector([0.0, 0.0, 0.0])
+                if ti.static(m.friction):
+                    h = s.xi_wall[i, slot]
+                f, h = spring_dashpot(n, delta, v_rel, root_m, h, k_n, b_n, k_t, b_t, mu, dt, m.friction)
+                if ti.static(m.friction):
+                    s.xi_wall[i, slot] = h
+                    now |= 1 << slot
+                f_i += f
+                t_i -= r * n.cross(f)
+                worst = ti.max(worst, delta / (2.0 * r))
+                if ti.static(m.walls.impeller != NONE):
+                    power += f.dot(wall_v)
+            elif ti.static(m.friction):
+                if (was >> slot) & 1:
+                    s.xi_wall[i, slot] = ti.Vector([0.0, 0.0, 0.0])
+    if ti.static(m.friction):
+        s.wall_touch[i] = now
+    return f_i, t_i, worst, power

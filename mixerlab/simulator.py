@@ -19,8 +19,10 @@ import taichi as ti
 from . import runtime
 from .config import Config, ConfigError
 from .frame import Frame
-from .kernels import contacts, integrate, neighbours, walls
+from .kernels import neighbours, walls
+from .kernels import step as kernels_step
 from .kernels import status as st
+from .kernels.walls import BLADE, DISC, NONE, WALL_SIZE, WallKinds
 from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
@@ -53,27 +55,34 @@ def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
     return f
 
 
+@ti.data_oriented
 class Model:
-    """Fixed at build. radius (N,) [m]; mass, inv_mass (N,) [kg, 1/kg]; inv_inertia (N,) [1/(kg m^2)],
-    I = 2/5 m r^2; grid_lo (3,) [m], grid_inv [1/m], grid_dims (3,) of the cell list;
-    domain_lo/hi [m] the box a particle must stay in."""
+    """Fixed at build. Per particle: radius (N,) [m]; mass, inv_mass (N,) [kg, 1/kg]; inv_inertia (N,)
+    [1/(kg m^2)], I = 2/5 m r^2. 0-d: materials pp, pw (k_n [N/m], b_n, k_t [N/m], b_t, mu; b = 2 zeta sqrt(k), law.py);
+    wall (walls.WALL_SIZE,) where the walls are [m]; gravity (3,) [m/s^2]; skin [m]; overlap_limit;
+    grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
+    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds)."""
 
-    def __init__(self, fb: ti.FieldsBuilder, n: int, fp):
-        self.radius = _field(fb, fp, (n,))
-        self.mass = _field(fb, fp, (n,))
-        self.inv_mass = _field(fb, fp, (n,))
-        self.inv_inertia = _field(fb, fp, (n,))
-        self.grid_lo = _field(fb, fp, (3,))
-        self.grid_inv = _field(fb, fp)
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds):
+        for name in ("radius", "mass", "inv_mass", "inv_inertia"):
+            setattr(self, name, _field(fb, fp, (n,)))
+        for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("gravity", 3), ("grid_lo", 3),
+                           ("domain_lo", 3), ("domain_hi", 3)):
+            setattr(self, name, _field(fb, fp, (), size))
+        for name in ("skin", "overlap_limit", "grid_inv"):
+            setattr(self, name, _field(fb, fp))
         self.grid_dims = _field(fb, ti.i32, (3,))
-        self.domain_lo = _field(fb, fp, (), 3)
-        self.domain_hi = _field(fb, fp, (), 3)
+        self.friction, self.guards, self.walls = friction, guards, walls
 
 
+@ti.data_oriented
 class State:
     """Changes every step. x, v, omega, force, torque (N, 3) [m, m/s, rad/s, N, N m];
-    x_ref (N, 3) positions at the last rebuild; neighbour lists nbr (2, N, K), nbr_n (2, N) and their
-    tangential springs xi (2, N, K, 3) [m] (double-buffered); xi_wall (N, W, 3) [m] per wall slot;
+    x_ref (N, 3) positions at the last rebuild; half neighbour lists (partners j > i) nbr (2, N, K),
+    nbr_n (2, N) and their tangential springs xi (2, N, K, 3) [m] (double-buffered); where each
+    particle is the partner, rev (N, K) and rev_n (N,); per pair force and n x f pf, pc (N, K, 3) [N];
+    xi_wall (N, W, 3) [m] per wall slot; touch (N, ceil(K/32)), wall_touch (N,) int32 bits of the
+    slots that touched at the last pass (kernels/contacts.py);
     cell list arrays; status (STATUS_SIZE,) int32; max_overlap (0-d) overlap / contact diameter;
     impeller_work (0-d, float64) work done by the impeller on the particles since the start [J]."""
 
@@ -85,6 +94,12 @@ class State:
         history = (2, n, slots) if friction else (2, 1, 1)
         self.xi = _field(fb, fp, history, 3)
         self.xi_wall = _field(fb, fp, (n, wall_slots) if friction else (1, 1), 3)
+        self.touch = _field(fb, ti.i32, (n, -(-slots // 32)))
+        self.pf = _field(fb, fp, (n, slots), 3)
+        self.pc = _field(fb, fp, (n, slots), 3)
+        self.rev = _field(fb, ti.i32, (n, slots))
+        self.rev_n = _field(fb, ti.i32, (n,))
+        self.wall_touch = _field(fb, ti.i32, (n,) if friction else (1,))
         self.particle_cell = _field(fb, ti.i32, (n,))
         self.cell_particles = _field(fb, ti.i32, (n,))
         self.cell_count = _field(fb, ti.i32, (cells,))
@@ -158,7 +173,6 @@ class Simulator:
         self._wall_seconds = 0.0
         self._wall_steps = 0
         self._grid(scene)
-        self._walls = self._wall_geometry()
         self._allocate(scene.max_neighbours or neighbour_slots(scene.radius, scene.skin))
         self._load_model(scene)
         self._load_state(scene.x, scene.v, scene.omega)
@@ -198,7 +212,7 @@ class Simulator:
     def _allocate(self, slots: int) -> None:
         n = self.scene.n
         fb = ti.FieldsBuilder()
-        self.model = Model(fb, n, self.fp)
+        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds())
         self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
         self._tree = fb.finalize()
 
@@ -210,11 +224,7 @@ class Simulator:
         md.mass.from_numpy(m.astype(self._np_fp))
         md.inv_mass.from_numpy((1.0 / m).astype(self._np_fp))
         md.inv_inertia.from_numpy((1.0 / (0.4 * m * r * r)).astype(self._np_fp))
-        md.grid_lo.from_numpy(self.domain[0].astype(self._np_fp))
-        md.grid_inv[None] = 1.0 / self.cell
-        md.grid_dims.from_numpy(self.dims.astype(np.int32))
-        md.domain_lo[None] = self.domain[0].tolist()
-        md.domain_hi[None] = self.domain[1].tolist()
+        self._load_constants()
 
     def _load_state(self, x, v, omega) -> None:
         ids = self._ids
@@ -240,12 +250,15 @@ class Simulator:
             self._reorder()
         self._rebuilds += 1
         md, s = self.model, self.state
-        neighbours.bin_particles(s.x, md.grid_lo, md.grid_inv, md.grid_dims, s.particle_cell,
-                                 s.cell_count, s.cell_start, s.cell_fill, s.cell_particles)
+        neighbours.bin_particles(md, s)
         s.status[st.NEIGHBOURS_NEEDED] = 0
-        neighbours.build_lists(s.x, md.radius, md.grid_lo, md.grid_inv, md.grid_dims, s.cell_start,
-                               s.cell_particles, s.nbr, s.nbr_n, s.xi, s.x_ref, s.status, self._cur,
-                               self.scene.skin, self.friction)
+        neighbours.build_lists(md, s, self._cur)
+        self._build_reverse()
+
+    def _build_reverse(self) -> None:
+        """Where each particle is the partner, from the current lists; grows them on overflow."""
+        s = self.state
+        neighbours.build_reverse(s, self._cur)
         status = s.status.to_numpy()
         if status[st.FLAGS] & st.NEIGHBOUR_OVERFLOW:
             s.status[st.FLAGS] = int(status[st.FLAGS]) & ~st.NEIGHBOUR_OVERFLOW
@@ -277,20 +290,39 @@ class Simulator:
         for name in ("x", "v", "omega", "x_ref", "xi_wall"):
             if saved[name].shape[0] == len(perm):
                 saved[name] = saved[name][perm]
-        nbr, nbr_n, xi = saved["nbr"][:, perm], saved["nbr_n"][:, perm], saved["xi"]
-        if self.friction:
-            xi = xi[:, perm]
-        for b in range(2):  # renumber partners and re-sort each row
-            used = np.arange(nbr.shape[2])[None, :] < nbr_n[b][:, None]
-            mapped = np.where(used, inverse[np.where(used, nbr[b], 0)], np.iinfo(np.int32).max)
-            order = np.argsort(mapped, axis=1, kind="stable")
-            nbr[b] = np.take_along_axis(mapped, order, axis=1)
-            if self.friction:
-                xi[b] = np.take_along_axis(xi[b], order[:, :, None], axis=1)
-        saved.update(nbr=nbr.astype(np.int32), nbr_n=nbr_n, xi=xi)
+        saved.update(self._renumbered_lists(saved, inverse))
         self._ids = self._ids[perm]
+        if saved["nbr"].shape[2] > self.state.slots:
+            self._tree.destroy()
+            self._allocate(saved["nbr"].shape[2])
         self._load_model(self.scene)
         self._restore(saved)
+
+    def _renumbered_lists(self, saved: dict, inverse: np.ndarray) -> dict:
+        """The current half lists and springs with particle k renamed inverse[k]: a pair whose
+        order flips moves to the other particle's row, its spring seen from there (negated).
+        Rows come out sorted; the other buffer is left empty (the next build refills it)."""
+        nbr, nbr_n, xi, cur = saved["nbr"], saved["nbr_n"], saved["xi"], self._cur
+        rows, slots = np.nonzero(np.arange(nbr.shape[2])[None, :] < nbr_n[cur][:, None])
+        a, b = inverse[rows], inverse[nbr[cur][rows, slots]]
+        swap = a > b
+        own, partner = np.where(swap, b, a), np.where(swap, a, b)
+        order = np.lexsort((partner, own))
+        own, partner = own[order], partner[order]
+        counts = np.bincount(own, minlength=nbr.shape[1])
+        most = int(counts.max(initial=0))
+        k = nbr.shape[2] if most <= nbr.shape[2] else math.ceil(1.25 * most)
+        place = np.arange(len(own)) - (np.cumsum(counts) - counts)[own]
+        new_nbr = np.zeros((2, nbr.shape[1], k), np.int32)
+        new_nbr[cur][own, place] = partner
+        new_n = np.zeros_like(nbr_n)
+        new_n[cur] = counts
+        new_xi = np.zeros((2, nbr.shape[1], k, 3), xi.dtype) if self.friction else xi
+        if self.friction:
+            h = xi[cur][rows, slots]
+            h[swap] *= -1.0
+            new_xi[cur][own, place] = h[order]
+        return {"nbr": new_nbr, "nbr_n": new_n, "xi": new_xi}
 
     def _state_arrays(self) -> dict:
         s = self.state
@@ -312,56 +344,71 @@ class Simulator:
         xi = np.zeros(s.xi.shape + (3,), self._np_fp)
         xi[:, :, :k] = saved["xi"][:, :, :k]
         s.xi.from_numpy(xi)
+        s.touch.fill(-1)  # every slot may hold a spring
+        s.wall_touch.fill(-1)
 
     # ----- stepping -----------------------------------------------------------------------
-    def _wall_geometry(self) -> tuple:
-        """Scalar wall arguments of wall_forces after the material and control ones."""
-        sc = self.scene
+    def _wall_kinds(self) -> WallKinds:
+        sc, imp = self.scene, self.scene.impeller
+        return WallKinds(floor=bool(sc.floor), shell=sc.shell is not None, lid=sc.shell is not None and sc.shell.lid,
+                         impeller=BLADE if isinstance(imp, Blade) else DISC if isinstance(imp, Disc) else NONE,
+                         plates=self.plates, full_plates=isinstance(imp, Blade) and imp.full_plates)
+
+    def _load_constants(self) -> None:
+        """The 0-d Model fields: materials, wall geometry, gravity, guards, grid."""
+        sc, md = self.scene, self.model
+        for field, c in ((md.pp, sc.particle_particle), (md.pw, sc.particle_wall)):
+            k_t = c.k_n * c.k_t_ratio
+            field[None] = [c.k_n, 2 * c.zeta * math.sqrt(c.k_n), k_t, 2 * c.zeta * c.damping_t_ratio * math.sqrt(k_t), c.friction]
         imp = sc.impeller
         blade = imp if isinstance(imp, Blade) else Blade()
-        lid = sc.shell is not None and sc.shell.lid
-        return (sc.shell.radius if sc.shell is not None else 0.0, sc.shell.height if lid else 0.0,
-                imp.radius if isinstance(imp, Disc) else 0.0,
-                -blade.tip_radius if blade.full_plates else 0.0, blade.tip_radius, 0.5 * blade.thickness,
-                blade.floor_clearance, blade.floor_clearance + blade.height,
-                sc.floor, sc.shell is not None, lid,
-                walls.BLADE if isinstance(imp, Blade) else walls.DISC if isinstance(imp, Disc) else walls.NONE,
-                self.plates, blade.full_plates, self.friction, sc.guards)
+        geometry = np.zeros(WALL_SIZE)
+        geometry[[walls.BLADE_LO, walls.BLADE_TIP, walls.BLADE_HALF_THICK, walls.BLADE_Z0, walls.BLADE_Z1]] = [
+            -blade.tip_radius if blade.full_plates else 0.0, blade.tip_radius, 0.5 * blade.thickness,
+            blade.floor_clearance, blade.floor_clearance + blade.height]
+        if sc.shell is not None:
+            geometry[walls.SHELL_RADIUS] = sc.shell.radius
+            geometry[walls.LID_HEIGHT] = sc.shell.height
+        if isinstance(imp, Disc):
+            geometry[walls.DISC_RADIUS] = imp.radius
+        md.wall[None] = geometry.tolist()
+        md.gravity[None] = list(sc.gravity)
+        md.skin[None] = sc.skin
+        md.overlap_limit[None] = sc.overlap_limit
+        md.grid_lo[None] = self.domain[0].tolist()
+        md.grid_inv[None] = 1.0 / self.cell
+        md.grid_dims.from_numpy(self.dims.astype(np.int32))
+        md.domain_lo[None] = self.domain[0].tolist()
+        md.domain_hi[None] = self.domain[1].tolist()
 
-    def _force_pass(self, clock: "_PhaseClock | None" = None) -> None:
-        """Particle-particle then wall forces and torques into state.force / state.torque."""
-        clock = clock or _PhaseClock(None)
-        md, s, c = self.model, self.state, self.control
-        pp, pw = self.scene.particle_particle, self.scene.particle_wall
-        contacts.pair_forces(s.x, s.v, s.omega, md.radius, md.mass, s.nbr, s.nbr_n, s.xi, s.force, s.torque,
-                             s.status, s.max_overlap, self._cur, self.scene.overlap_limit, pp.k_n, pp.zeta, pp.k_n * pp.k_t_ratio,
-                             pp.zeta * pp.damping_t_ratio, pp.friction, self.dt, self.friction, self.scene.guards)
-        clock.lap("contacts")
-        walls.wall_forces(s.x, s.v, s.omega, md.radius, md.mass, s.xi_wall, s.force, s.torque, s.max_overlap,
-                          s.status, s.impeller_work, self.scene.overlap_limit,
-                          pw.k_n, pw.zeta, pw.k_n * pw.k_t_ratio, pw.zeta * pw.damping_t_ratio, pw.friction,
-                          self.dt, c.spin, c.angle, *self._walls)
-        clock.lap("walls")
+    def _impeller_args(self) -> tuple:
+        c = self.control
+        return self.dt, c.spin, math.cos(c.angle), math.sin(c.angle)
+
+    def _force_pass(self) -> None:
+        """Particle-particle and wall forces and torques into state.force / state.torque."""
+        kernels_step.forces(self.model, self.state, self._cur, *self._impeller_args())
 
     def step(self, n: int = 1, timings: dict | None = None) -> None:
         """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips.
 
-        With `timings` (a dict), each phase is synchronised and its wall time [s] added under
-        'contacts', 'walls', 'integrate' (with the guard read-back) and 'neighbours'.
+        With `timings` (a dict), each phase is launched apart and synchronised, and its wall time
+        [s] added under 'forces' (contacts and walls), 'integrate' (with the guard read-back) and
+        'neighbours'.
         """
         if runtime.generation() != self._generation:
             raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
-        md, s, sc, c = self.model, self.state, self.scene, self.control
-        g = sc.gravity
-        shell_r = sc.shell.radius if sc.shell is not None else 0.0
+        md, s, c = self.model, self.state, self.control
         clock = _PhaseClock(timings)
         speed_limit = self.speed_limit()
         start = time.perf_counter()
         for _ in range(n):
-            self._force_pass(clock)
-            integrate.integrate(s.x, s.v, s.omega, s.force, s.torque, md.inv_mass, md.inv_inertia, s.x_ref,
-                                s.status, md.domain_lo, md.domain_hi, g[0], g[1], g[2], self.dt, 0.5 * sc.skin,
-                                shell_r, speed_limit, sc.shell is not None, sc.guards)
+            if timings is None:
+                kernels_step.step(md, s, self._cur, *self._impeller_args(), speed_limit)
+            else:
+                self._force_pass()
+                clock.lap("forces")
+                kernels_step.integrate(md, s, self.dt, speed_limit)
             c.angle += c.spin * self.dt
             self.steps += 1
             self.t = self.steps * self.dt
@@ -386,13 +433,20 @@ class Simulator:
         return self.state.force.to_numpy()[order], self.state.torque.to_numpy()[order]
 
     def neighbour_rows(self, brute_force: bool = False) -> list[np.ndarray]:
-        """Each particle's Verlet-list partners (scene indices, sorted), from the cell list or, for
-        tests, rebuilt by the O(N^2) twin (which drops the contact history)."""
+        """Each particle's Verlet-list partners (scene indices, sorted; both particles of a pair),
+        from the cell list or, for tests, rebuilt by the O(N^2) twin (which drops the contact history)."""
         s = self.state
         if brute_force:
-            neighbours.brute_force_lists(s.x, self.model.radius, s.nbr, s.nbr_n, s.status, self._cur, self.scene.skin)
+            neighbours.brute_force_lists(self.model, s, self._cur)
+            s.xi.fill(0)
+            self._build_reverse()
         nbr, nbr_n = s.nbr.to_numpy()[self._cur], s.nbr_n.to_numpy()[self._cur]
-        return [np.sort(self._ids[nbr[k, :nbr_n[k]]]) for k in self._scene_order()]
+        rows, slots = np.nonzero(np.arange(nbr.shape[1])[None, :] < nbr_n[:, None])
+        a, b = self._ids[rows], self._ids[nbr[rows, slots]]
+        owner, partner = np.concatenate([a, b]), np.concatenate([b, a])
+        order = np.lexsort((partner, owner))
+        owner, partner = owner[order], partner[order]
+        return np.split(partner, np.cumsum(np.bincount(owner, minlength=self.scene.n))[:-1])
 
     def _scene_order(self) -> np.ndarray:
         order = np.empty_like(self._ids)
@@ -402,7 +456,9 @@ class Simulator:
     def _overlap_partner(self, k: int, x: np.ndarray) -> str:
         """What slot-k particle overlaps most: a neighbour, the floor, the shell, the lid, else the blade."""
         r = self.scene.radius[self._ids]
-        nbr = self.state.nbr.to_numpy()[self._cur, k, :self.state.nbr_n.to_numpy()[self._cur, k]]
+        rows, rows_n = self.state.nbr.to_numpy()[self._cur], self.state.nbr_n.to_numpy()[self._cur]
+        used = np.arange(rows.shape[1])[None, :] < rows_n[:, None]
+        nbr = np.concatenate([rows[k, :rows_n[k]], np.nonzero((used & (rows == k)).any(axis=1))[0]])
         reach = r[k] + r[nbr]
         pair = (reach - np.linalg.norm(x[nbr] - x[k], axis=1)) / reach if len(nbr) else np.zeros(0)
         sc, d = self.scene, 2 * r[k]
@@ -490,7 +546,7 @@ class Simulator:
             "potential_energy": pe,
             "impeller_work": float(s.impeller_work[None]),
             "max_overlap": self._take_max_overlap(),
-            "contacts": int(s.status[st.CONTACTS]) // 2,
+            "contacts": int(s.status[st.CONTACTS]),
             "dt_over_tc": self.dt / self.t_c,
             "steps_per_second": self._wall_steps / self._wall_seconds if self._wall_seconds > 0 else 0.0,
             "neighbour_slots": s.slots,
@@ -526,11 +582,12 @@ class Simulator:
         self._ids = np.asarray(arrays["ids"]).copy()
         self.labels = np.asarray(arrays["labels"]).copy()
         self._load_model(self.scene)
-        self._restore(arrays)
+        self._restore(_half_lists(arrays))
         self.state.status.fill(0)
         self.state.status[st.PARTICLE] = st.NO_PARTICLE
         self.t, self.steps, self._rebuilds = float(meta["t"]), int(meta["steps"]), int(meta["rebuilds"])
         self.control = Control(float(meta["rpm"]), int(meta["direction"]), float(meta["angle"]))
+        self._build_reverse()
 
     def set_labels(self, labels: np.ndarray) -> None:
         """Recolour: labels (N,) int in scene order."""
@@ -542,3 +599,19 @@ class Simulator:
     def close(self) -> None:
         """Free the fields."""
         self._tree.destroy()
+
+
+def _half_lists(arrays: dict) -> dict:
+    """Arrays whose lists keep only partners j > i (a state saved with full lists, each pair in
+    both rows, keeps the lower index's row and spring); unchanged when they already do."""
+    nbr, nbr_n = arrays["nbr"], arrays["nbr_n"]
+    used = np.arange(nbr.shape[2])[None, None, :] < nbr_n[:, :, None]
+    keep = used & (nbr > np.arange(nbr.shape[1])[None, :, None])
+    if np.array_equal(keep, used):
+        return arrays
+    order = np.argsort(~keep, axis=2, kind="stable")  # kept slots first, in their order
+    out = dict(arrays, nbr=np.take_along_axis(nbr, order, axis=2).astype(np.int32), nbr_n=keep.sum(axis=2).astype(np.int32))
+    if arrays["xi"].shape[1:3] == nbr.shape[1:3]:
+        out["xi"] = np.take_along_axis(arrays["xi"], order[..., None], axis=2)
+    return out
+

@@ -77,14 +77,17 @@ def test_history_survives_rebuilds_and_reordering():
 
 
 def test_neighbour_buffer_grows_instead_of_clipping():
-    """With 8 slots and a dense cluster, the lists grow to hold every neighbour."""
+    """With 8 slots and a dense cluster, the lists grow to hold every neighbour (each pair sits in
+    the row of its lower index, so a row needs up to the larger of a particle's higher and lower
+    partner counts)."""
     rng = np.random.default_rng(2)
     x = rng.uniform(0, 0.004, (200, 3))
     scene = Scene.from_arrays(x, radii=0.0005, floor=False, gravity=(0, 0, 0), max_neighbours=8,
                               domain_lo=(-0.01, -0.01, -0.01), domain_hi=(0.01, 0.01, 0.01), overlap_limit=1.0)
     sim = Simulator(scene, precision="float64")
     reference = _reference_rows(x, scene.radius, scene.skin)
-    assert max(len(r) for r in reference) > 8
-    assert sim.diagnostics()["neighbour_slots"] >= max(len(r) for r in reference)
+    need = max(max((r > i).sum(), (r < i).sum()) for i, r in enumerate(reference))
+    assert need > 8
+    assert sim.diagnostics()["neighbour_slots"] >= need
     for got, want in zip(sim.neighbour_rows(), reference):
         np.testing.assert_array_equal(got, want)

@@ -1,0 +1,85 @@
+"""The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
+then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
+small; `forces` and `integrate` are the same passes without and with only the move (for a force
+evaluation without a move, and for the per-phase profile).
+
+m (Model) holds what is fixed at build: radii, masses, materials m.pp and m.pw (k_n [N/m], b_n,
+k_t [N/m], b_t, mu), walls, guards; s (State) holds what changes. Arguments: cur (the list
+buffer in use), dt [s], spin [rad/s] and the impeller angle as its cosine and sine, speed_limit [m/s].
+"""
+import taichi as ti
+
+from . import status as st
+from .contacts import pair_sum, reverse_sum
+from .integrate import advance
+from .walls import wall_sum
+
+
+@ti.func
+def _clear(s: ti.template()):
+    s.status[st.CONTACTS] = 0
+    s.status[st.FLAGS] = s.status[st.FLAGS] & ~st.REBUILD_DUE
+
+
+@ti.func
+def _pairs_of(i, m: ti.template(), s: ti.template(), cur, dt):
+    """First pass: the pairs of particle i's row; their force into s.force[i] and their n x f into
+    s.torque[i] (finished by _finish_forces); the running maximum, the overlap guard, the contact count."""
+    f, c, worst, touching = pair_sum(i, m, s, cur, dt)
+    s.force[i] = f
+    s.torque[i] = c
+    _record(i, m, s, worst)
+    s.status[st.CONTACTS] += touching
+
+
+@ti.func
+def _finish_forces(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
+    """Second pass: add the pairs where particle i is the partner, and the walls; torque from n x f;
+    the impeller work (float64, a diagnostic) into s."""
+    f, c = reverse_sum(i, s)
+    f_w, t_w, worst, power = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
+    s.force[i] += f + f_w
+    s.torque[i] = t_w - m.radius[i] * (s.torque[i] + c)
+    _record(i, m, s, worst)
+    if power != 0.0:
+        ti.atomic_add(s.impeller_work[None], ti.cast(power * dt, ti.f64))
+
+
+@ti.func
+def _record(i, m: ti.template(), s: ti.template(), worst):
+    """The running maximum overlap and, with m.guards, the overlap guard."""
+    if worst > s.max_overlap[None]:  # a read first: the shared maximum rarely changes
+        ti.atomic_max(s.max_overlap[None], worst)
+    if ti.static(m.guards):
+        if worst > m.overlap_limit[None]:
+            ti.atomic_or(s.status[st.FLAGS], st.OVERLAP)
+            ti.atomic_min(s.status[st.PARTICLE], i)
+
+
+@ti.kernel
+def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float,
+         speed_limit: float):
+    """One time step: forces at the current state, then the move."""
+    _clear(s)
+    for i in range(s.x.shape[0]):
+        _pairs_of(i, m, s, cur, dt)
+    for i in range(s.x.shape[0]):
+        _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
+        advance(i, m, s, dt, speed_limit)
+
+
+@ti.kernel
+def forces(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float):
+    """Forces and torques at the current state (advances the tangential springs as a step does)."""
+    _clear(s)
+    for i in range(s.x.shape[0]):
+        _pairs_of(i, m, s, cur, dt)
+    for i in range(s.x.shape[0]):
+        _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
+
+
+@ti.kernel
+def integrate(m: ti.template(), s: ti.template(), dt: float, speed_limit: float):
+    """The move of a step, after `forces`."""
+    for i in range(s.x.shape[0]):
+        advance(i, m, s, dt, speed_limit)
