@@ -5,11 +5,11 @@ m (Model) and s (State) as in mixerlab/simulator.py. The list row of particle i 
 j > i: s.nbr[cur, i, :s.nbr_n[cur, i]] (half lists); s.xi[cur, i, a] is the tangential spring of
 slot a [m], seen from i. Bit a % 32 of s.touch[i, a // 32] is set when slot a touches (at the last
 pass, or may: the neighbour build sets every bit), so an opened contact drops its spring with one
-write, not one per step. First pass (pair_sum): the row owner evaluates each of its pairs and
-keeps the force on itself, s.pf[i, a] [N], and n x f, s.pc[i, a] [N] (n from j to i). Second pass
-(reverse_sum): each particle adds, in a fixed order, the pairs of the rows it appears in
-(s.rev[i, :s.rev_n[i]], flat slots k * K + b): the force -pf and, as the torque on either sphere of
-a pair is -r n x f, the same n x f.
+write, not one per step. First pass (pair_sum): the row owner evaluates each of its pairs, sums
+what acts on itself and writes the force f [N] and n x f [N] (n from j to i) into the partner's
+reverse slot e = s.rpos[i, a]: s.rf[j, e], s.rc[j, e] (zero when apart; each slot has one writer).
+Second pass (reverse_sum): each particle adds its reverse slots in order: the force -f and, as the
+torque on either sphere of a pair is -r n x f, the same n x f.
 """
 import taichi as ti
 
@@ -19,7 +19,7 @@ from .law import spring_dashpot
 @ti.func
 def pair_sum(i, m: ti.template(), s: ti.template(), cur, dt):
     """(force [N], sum of n x f [N], largest overlap / (r_i + r_j), touching partners) of the pairs
-    in particle i's row; each touching slot's force and n x f into s.pf, s.pc, its bit into s.touch."""
+    in particle i's row; each pair's force and n x f into its partner's reverse slot, its bit into s.touch."""
     pp = m.pp[None]
     k_n, b_n, k_t, b_t, mu = pp[0], pp[1], pp[2], pp[3], pp[4]
     x_i, v_i, w_i = s.x[i], s.v[i], s.omega[i]
@@ -56,15 +56,19 @@ def pair_sum(i, m: ti.template(), s: ti.template(), cur, dt):
             if ti.static(m.friction):
                 s.xi[cur, i, a] = h
             c = n.cross(f)
-            s.pf[i, a] = f
-            s.pc[i, a] = c
+            e = s.rpos[i, a]
+            s.rf[j, e] = f
+            s.rc[j, e] = c
             f_i += f
             c_i += c
             now |= 1 << bit
             worst = ti.max(worst, delta / reach)
             touching += 1
-        elif ti.static(m.friction):
-            if (was >> bit) & 1:
+        elif (was >> bit) & 1:  # it opened: clear what it left (the slots stay zero while apart)
+            e = s.rpos[i, a]
+            s.rf[j, e] = ti.Vector([0.0, 0.0, 0.0])
+            s.rc[j, e] = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(m.friction):
                 s.xi[cur, i, a] = ti.Vector([0.0, 0.0, 0.0])
         if bit == 31 or a == row - 1:
             s.touch[i, a >> 5] = now
@@ -73,15 +77,10 @@ def pair_sum(i, m: ti.template(), s: ti.template(), cur, dt):
 
 @ti.func
 def reverse_sum(i, s: ti.template()):
-    """(force [N], sum of n x f [N]) on particle i from the touching pairs of the rows it is in."""
-    K = ti.static(s.nbr.shape[2])
+    """(force [N], sum of n x f [N]) on particle i from the pairs of the rows it is the partner in."""
     f_i = ti.Vector([0.0, 0.0, 0.0])
     c_i = ti.Vector([0.0, 0.0, 0.0])
     for e in range(s.rev_n[i]):
-        slot = s.rev[i, e]
-        k = slot // K
-        b = slot - k * K
-        if (s.touch[k, b >> 5] >> (b & 31)) & 1:
-            f_i -= s.pf[k, b]
-            c_i += s.pc[k, b]
+        f_i -= s.rf[i, e]
+        c_i += s.rc[i, e]
     return f_i, c_i

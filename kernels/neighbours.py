@@ -31,20 +31,24 @@ def flat(c, m: ti.template()):
 def bin_particles(m: ti.template(), s: ti.template()):
     """Counting sort of particles into cells: count, exclusive prefix sum, scatter indices, then
     each cell's few indices sorted ascending (the scatter order depends on thread timing)."""
-    for c in s.cell_count:
+    ti.loop_config(serialize=m.serial)
+    for c in range(s.cell_count.shape[0]):
         s.cell_count[c] = 0
         s.cell_fill[c] = 0
-    for i in s.x:
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
         c = flat(cell_of(s.x[i], m), m)
         s.particle_cell[i] = c
         ti.atomic_add(s.cell_count[c], 1)
     ti.loop_config(serialize=True)
     for c in range(s.cell_count.shape[0]):
         s.cell_start[c + 1] = s.cell_start[c] + s.cell_count[c]
-    for i in s.x:
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
         c = s.particle_cell[i]
         s.cell_particles[s.cell_start[c] + ti.atomic_add(s.cell_fill[c], 1)] = i
-    for c in s.cell_count:
+    ti.loop_config(serialize=m.serial)
+    for c in range(s.cell_count.shape[0]):
         for a in range(s.cell_start[c] + 1, s.cell_start[c + 1]):
             j = s.cell_particles[a]
             b = a - 1
@@ -69,7 +73,8 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int):
     K = ti.static(s.nbr.shape[2])
     old = 1 - cur
     skin = m.skin[None]
-    for i in s.x:
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
         p = s.x[i]
         ci = cell_of(p, m)
         count = 0
@@ -109,8 +114,8 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int):
                 if o < n_old and s.nbr[old, i, o] == j:
                     h = s.xi[old, i, o]
                 s.xi[cur, i, a] = h
-            for w in range(s.touch.shape[1]):
-                s.touch[i, w] = -1  # any carried spring may be closed: the next pass sorts them out
+        for w in range(s.touch.shape[1]):
+            s.touch[i, w] = -1  # any slot may hold a spring or a force: the next pass sorts them out
         s.x_ref[i] = p
 
 
@@ -119,7 +124,8 @@ def brute_force_lists(m: ti.template(), s: ti.template(), cur: int):
     """O(N^2) twin of build_lists (for tests): same cutoff, same sorted rows, no history; then
     build_reverse."""
     K = ti.static(s.nbr.shape[2])
-    for i in s.x:
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
         count = 0
         for j in range(i + 1, s.x.shape[0]):
             cut = m.radius[i] + m.radius[j] + m.skin[None]
@@ -133,20 +139,24 @@ def brute_force_lists(m: ti.template(), s: ti.template(), cur: int):
 
 
 @ti.kernel
-def build_reverse(s: ti.template(), cur: int):
+def build_reverse(m: ti.template(), s: ti.template(), cur: int):
     """For each particle the slots k * K + b of the rows it is the partner in (s.rev, s.rev_n),
-    sorted (the scatter order depends on thread timing). More than K sets NEIGHBOUR_OVERFLOW and
-    reports the count needed."""
+    sorted (the scatter order depends on thread timing), and for each slot (k, b) its place in
+    its partner's reverse row, s.rpos[k, b]. More than K sets NEIGHBOUR_OVERFLOW and reports the
+    count needed."""
     K = ti.static(s.nbr.shape[2])
-    for i in s.rev_n:
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.rev_n.shape[0]):
         s.rev_n[i] = 0
-    for k in s.x:
+    ti.loop_config(serialize=m.serial)
+    for k in range(s.x.shape[0]):
         for b in range(s.nbr_n[cur, k]):
             j = s.nbr[cur, k, b]
             e = ti.atomic_add(s.rev_n[j], 1)
             if e < K:
                 s.rev[j, e] = k * K + b
-    for i in s.rev_n:
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.rev_n.shape[0]):
         count = s.rev_n[i]
         if count > K:
             ti.atomic_or(s.status[st.FLAGS], st.NEIGHBOUR_OVERFLOW)
@@ -161,3 +171,8 @@ def build_reverse(s: ti.template(), cur: int):
                 s.rev[i, b + 1] = s.rev[i, b]
                 b -= 1
             s.rev[i, b + 1] = e
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.rev_n.shape[0]):
+        for e in range(s.rev_n[i]):
+            k = s.rev[i, e] // K
+            s.rpos[k, s.rev[i, e] - k * K] = e

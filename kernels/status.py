@@ -2,9 +2,8 @@
 
 FLAGS = 0  # bit mask: the error bits below, plus REBUILD_DUE
 PARTICLE = 1  # smallest index of a particle that tripped an error
-CONTACTS = 2  # particle-particle contacts counted by the last force pass (each pair twice)
-NEIGHBOURS_NEEDED = 3  # largest neighbour count met at the last rebuild
-STATUS_SIZE = 4
+NEIGHBOURS_NEEDED = 2  # largest neighbour count met at the last rebuild
+STATUS_SIZE = 3
 
 NON_FINITE = 1  # a position or velocity became NaN or infinite
 OUTSIDE = 2  # a particle left the domain (escaped the shell or the neighbour grid)

@@ -16,12 +16,6 @@ from .walls import wall_sum
 
 
 @ti.func
-def _clear(s: ti.template()):
-    s.status[st.CONTACTS] = 0
-    s.status[st.FLAGS] = s.status[st.FLAGS] & ~st.REBUILD_DUE
-
-
-@ti.func
 def _pairs_of(i, m: ti.template(), s: ti.template(), cur, dt):
     """First pass: the pairs of particle i's row; their force into s.force[i] and their n x f into
     s.torque[i] (finished by _finish_forces); the running maximum, the overlap guard, the contact count."""
@@ -29,7 +23,7 @@ def _pairs_of(i, m: ti.template(), s: ti.template(), cur, dt):
     s.force[i] = f
     s.torque[i] = c
     _record(i, m, s, worst)
-    s.status[st.CONTACTS] += touching
+    s.touching[i] = touching
 
 
 @ti.func
@@ -42,14 +36,13 @@ def _finish_forces(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a
     s.torque[i] = t_w - m.radius[i] * (s.torque[i] + c)
     _record(i, m, s, worst)
     if power != 0.0:
-        ti.atomic_add(s.impeller_work[None], ti.cast(power * dt, ti.f64))
+        s.work[i] += ti.cast(power * dt, ti.f64)
 
 
 @ti.func
 def _record(i, m: ti.template(), s: ti.template(), worst):
     """The running maximum overlap and, with m.guards, the overlap guard."""
-    if worst > s.max_overlap[None]:  # a read first: the shared maximum rarely changes
-        ti.atomic_max(s.max_overlap[None], worst)
+    s.worst[i] = ti.max(s.worst[i], worst)
     if ti.static(m.guards):
         if worst > m.overlap_limit[None]:
             ti.atomic_or(s.status[st.FLAGS], st.OVERLAP)
@@ -60,9 +53,10 @@ def _record(i, m: ti.template(), s: ti.template(), worst):
 def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float,
          speed_limit: float):
     """One time step: forces at the current state, then the move."""
-    _clear(s)
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _pairs_of(i, m, s, cur, dt)
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
         advance(i, m, s, dt, speed_limit)
@@ -71,9 +65,10 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
 @ti.kernel
 def forces(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float):
     """Forces and torques at the current state (advances the tangential springs as a step does)."""
-    _clear(s)
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _pairs_of(i, m, s, cur, dt)
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
 
@@ -81,5 +76,6 @@ def forces(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float,
 @ti.kernel
 def integrate(m: ti.template(), s: ti.template(), dt: float, speed_limit: float):
     """The move of a step, after `forces`."""
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         advance(i, m, s, dt, speed_limit)

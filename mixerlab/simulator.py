@@ -27,6 +27,9 @@ from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
 PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
+# With the thread count left to the machine, scenes of fewer particles run every loop on the calling
+# thread: handing a loop to the thread pool costs about 65 us here, more than such a loop's work.
+SERIAL_BELOW = 1500
 MAX_CELLS = 8_000_000  # cap on the cell-list grid
 
 
@@ -61,9 +64,11 @@ class Model:
     [1/(kg m^2)], I = 2/5 m r^2. 0-d: materials pp, pw (k_n [N/m], b_n, k_t [N/m], b_t, mu; b = 2 zeta sqrt(k), law.py);
     wall (walls.WALL_SIZE,) where the walls are [m]; gravity (3,) [m/s^2]; skin [m]; overlap_limit;
     grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
-    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds)."""
+    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds),
+    serial (every loop on the calling thread)."""
 
-    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds):
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds,
+                 serial: bool):
         for name in ("radius", "mass", "inv_mass", "inv_inertia"):
             setattr(self, name, _field(fb, fp, (n,)))
         for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("gravity", 3), ("grid_lo", 3),
@@ -72,7 +77,7 @@ class Model:
         for name in ("skin", "overlap_limit", "grid_inv"):
             setattr(self, name, _field(fb, fp))
         self.grid_dims = _field(fb, ti.i32, (3,))
-        self.friction, self.guards, self.walls = friction, guards, walls
+        self.friction, self.guards, self.walls, self.serial = friction, guards, walls, serial
 
 
 @ti.data_oriented
@@ -80,11 +85,14 @@ class State:
     """Changes every step. x, v, omega, force, torque (N, 3) [m, m/s, rad/s, N, N m];
     x_ref (N, 3) positions at the last rebuild; half neighbour lists (partners j > i) nbr (2, N, K),
     nbr_n (2, N) and their tangential springs xi (2, N, K, 3) [m] (double-buffered); where each
-    particle is the partner, rev (N, K) and rev_n (N,); per pair force and n x f pf, pc (N, K, 3) [N];
+    particle is the partner, rev (N, K) and rev_n (N,), and each slot's place there rpos (N, K); the
+    pair force and n x f delivered there, rf, rc (N, K, 3) [N];
     xi_wall (N, W, 3) [m] per wall slot; touch (N, ceil(K/32)), wall_touch (N,) int32 bits of the
     slots that touched at the last pass (kernels/contacts.py);
-    cell list arrays; status (STATUS_SIZE,) int32; max_overlap (0-d) overlap / contact diameter;
-    impeller_work (0-d, float64) work done by the impeller on the particles since the start [J]."""
+    cell list arrays; status (STATUS_SIZE,) int32. Per particle, so that no two threads write one
+    place: touching (N,) pairs in its row touching at the last pass; worst (N,) largest overlap /
+    contact diameter since the host last took it; work (N,) float64 work the impeller did on it [J]
+    since the host last took it."""
 
     def __init__(self, fb: ti.FieldsBuilder, n: int, slots: int, wall_slots: int, cells: int, friction: bool, fp):
         for name in ("x", "v", "omega", "force", "torque", "x_ref"):
@@ -95,10 +103,11 @@ class State:
         self.xi = _field(fb, fp, history, 3)
         self.xi_wall = _field(fb, fp, (n, wall_slots) if friction else (1, 1), 3)
         self.touch = _field(fb, ti.i32, (n, -(-slots // 32)))
-        self.pf = _field(fb, fp, (n, slots), 3)
-        self.pc = _field(fb, fp, (n, slots), 3)
         self.rev = _field(fb, ti.i32, (n, slots))
         self.rev_n = _field(fb, ti.i32, (n,))
+        self.rpos = _field(fb, ti.i32, (n, slots))
+        self.rf = _field(fb, fp, (n, slots), 3)
+        self.rc = _field(fb, fp, (n, slots), 3)
         self.wall_touch = _field(fb, ti.i32, (n,) if friction else (1,))
         self.particle_cell = _field(fb, ti.i32, (n,))
         self.cell_particles = _field(fb, ti.i32, (n,))
@@ -106,8 +115,9 @@ class State:
         self.cell_fill = _field(fb, ti.i32, (cells,))
         self.cell_start = _field(fb, ti.i32, (cells + 1,))
         self.status = _field(fb, ti.i32, (st.STATUS_SIZE,))
-        self.max_overlap = _field(fb, fp)
-        self.impeller_work = _field(fb, ti.f64)
+        self.touching = _field(fb, ti.i32, (n,))
+        self.worst = _field(fb, fp, (n,))
+        self.work = _field(fb, ti.f64, (n,))
         self.slots = slots
 
 
@@ -160,6 +170,7 @@ class Simulator:
         self.dt = scene.time_step()
         self.t_c = scene.collision_time()
         self._generation = runtime.init(self.arch, self.precision, threads or 0)
+        self.serial = self.arch == "cpu" and (threads == 1 or (not threads and scene.n < SERIAL_BELOW))
         self.fp = ti.f64 if self.precision == "float64" else ti.f32
         self.friction = scene.friction
         self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
@@ -172,6 +183,8 @@ class Simulator:
         self._rebuilds = 0
         self._wall_seconds = 0.0
         self._wall_steps = 0
+        self._work_taken = 0.0  # [J] and the overlap maximum the per-particle fields were reset from
+        self._overlap_taken = 0.0
         self._grid(scene)
         self._allocate(scene.max_neighbours or neighbour_slots(scene.radius, scene.skin))
         self._load_model(scene)
@@ -190,7 +203,7 @@ class Simulator:
         k = int(s.status[st.PARTICLE])
         for history in (s.xi, s.xi_wall):
             history.fill(0)
-        s.impeller_work[None] = 0.0
+        s.work.fill(0)
         s.status[st.FLAGS] = 0
         s.status[st.PARTICLE] = st.NO_PARTICLE
         if worst > self.scene.overlap_limit:
@@ -212,7 +225,7 @@ class Simulator:
     def _allocate(self, slots: int) -> None:
         n = self.scene.n
         fb = ti.FieldsBuilder()
-        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds())
+        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds(), self.serial)
         self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
         self._tree = fb.finalize()
 
@@ -258,7 +271,7 @@ class Simulator:
     def _build_reverse(self) -> None:
         """Where each particle is the partner, from the current lists; grows them on overflow."""
         s = self.state
-        neighbours.build_reverse(s, self._cur)
+        neighbours.build_reverse(self.model, s, self._cur)
         status = s.status.to_numpy()
         if status[st.FLAGS] & st.NEIGHBOUR_OVERFLOW:
             s.status[st.FLAGS] = int(status[st.FLAGS]) & ~st.NEIGHBOUR_OVERFLOW
@@ -327,16 +340,18 @@ class Simulator:
     def _state_arrays(self) -> dict:
         s = self.state
         arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall")}
-        arrays["impeller_work"] = np.array(s.impeller_work[None])
-        arrays["max_overlap"] = np.array(s.max_overlap[None])
+        arrays["impeller_work"] = np.array(self._impeller_work())
+        arrays["max_overlap"] = np.array(self._max_overlap())
         return arrays
 
     def _restore(self, saved: dict) -> None:
         s = self.state
         for name in ("x", "v", "omega", "x_ref", "nbr_n", "xi_wall"):
             getattr(s, name).from_numpy(saved[name])
-        s.impeller_work[None] = float(saved.get("impeller_work", 0.0))
-        s.max_overlap[None] = float(saved.get("max_overlap", 0.0))
+        self._work_taken = float(saved.get("impeller_work", 0.0))
+        self._overlap_taken = float(saved.get("max_overlap", 0.0))
+        s.work.fill(0)
+        s.worst.fill(0)
         k = min(saved["nbr"].shape[2], s.slots)
         nbr = np.zeros(s.nbr.shape, np.int32)
         nbr[:, :, :k] = saved["nbr"][:, :, :k]
@@ -417,6 +432,7 @@ class Simulator:
             if flags & st.ERRORS:
                 raise SimulationError(self._diagnose(s.status.to_numpy(), speed_limit))
             if flags & st.REBUILD_DUE:
+                s.status[st.FLAGS] = flags & ~st.REBUILD_DUE
                 self._rebuild()
                 clock.lap("neighbours")
         ti.sync()
@@ -439,6 +455,7 @@ class Simulator:
         if brute_force:
             neighbours.brute_force_lists(self.model, s, self._cur)
             s.xi.fill(0)
+            s.touch.fill(-1)
             self._build_reverse()
         nbr, nbr_n = s.nbr.to_numpy()[self._cur], s.nbr_n.to_numpy()[self._cur]
         rows, slots = np.nonzero(np.arange(nbr.shape[1])[None, :] < nbr_n[:, None])
@@ -502,7 +519,7 @@ class Simulator:
             return (f"escaped particle: {where} left the domain {lo.round(4).tolist()}..{hi.round(4).tolist()} m "
                     f"at {when}; try a smaller dt, a lower rpm or a larger blade clearance")
         if flags & st.OVERLAP:
-            worst = float(self.state.max_overlap[None])
+            worst = self._max_overlap()
             return (f"overlap guard: {where} overlaps {self._overlap_partner(k, x)} by {100 * worst:.1f} % of the contact diameter "
                     f"(limit {100 * self.scene.overlap_limit:.0f} %) at {when}; the contacts are too soft for the "
                     f"load: try a lower rpm, a larger blade clearance or a stiffer k_n with a smaller dt")
@@ -544,19 +561,28 @@ class Simulator:
         return {
             "kinetic_energy": ke,
             "potential_energy": pe,
-            "impeller_work": float(s.impeller_work[None]),
+            "impeller_work": self._impeller_work(),
             "max_overlap": self._take_max_overlap(),
-            "contacts": int(s.status[st.CONTACTS]),
+            "contacts": int(s.touching.to_numpy().sum()),
             "dt_over_tc": self.dt / self.t_c,
             "steps_per_second": self._wall_steps / self._wall_seconds if self._wall_seconds > 0 else 0.0,
             "neighbour_slots": s.slots,
             "rebuilds": self._rebuilds,
         }
 
+    def _max_overlap(self) -> float:
+        """Largest overlap / contact diameter since the last _take_max_overlap."""
+        return max(self._overlap_taken, float(self.state.worst.to_numpy().max(initial=0.0)))
+
     def _take_max_overlap(self) -> float:
-        worst = float(self.state.max_overlap[None])
-        self.state.max_overlap[None] = 0.0
+        worst = self._max_overlap()
+        self._overlap_taken = 0.0
+        self.state.worst.fill(0)
         return worst
+
+    def _impeller_work(self) -> float:
+        """Work done by the impeller on the particles since the start [J] (summed in a fixed order)."""
+        return self._work_taken + float(self.state.work.to_numpy().sum())
 
     def save_state(self) -> tuple[dict, dict]:
         """Everything needed to continue this trajectory bit for bit: (arrays, meta).
