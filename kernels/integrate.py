@@ -26,18 +26,20 @@ def advance(i, m: ti.template(), s: ti.template(), dt, speed_limit):
     if (p - s.x_ref[i]).norm_sqr() > half_skin * half_skin:
         ti.atomic_or(s.status[st.FLAGS], st.REBUILD_DUE)
     if ti.static(m.guards):
-        finite = not (ti.math.isnan(p).any() or ti.math.isinf(p).any() or ti.math.isnan(v_i).any()
-                      or ti.math.isinf(v_i).any() or ti.math.isnan(w_i).any() or ti.math.isinf(w_i).any())
         inside = (p >= m.domain_lo[None]).all() and (p <= m.domain_hi[None]).all()
         if ti.static(m.walls.shell):
             r = m.wall[None][SHELL_RADIUS]
             inside = inside and p[0] * p[0] + p[1] * p[1] <= r * r
-        if not finite:
-            ti.atomic_or(s.status[st.FLAGS], st.NON_FINITE)
-            ti.atomic_min(s.status[st.PARTICLE], i)
-        elif not inside:
-            ti.atomic_or(s.status[st.FLAGS], st.OUTSIDE)
-            ti.atomic_min(s.status[st.PARTICLE], i)
-        elif v_i.norm_sqr() > speed_limit * speed_limit:
-            ti.atomic_or(s.status[st.FLAGS], st.SPEED)
-            ti.atomic_min(s.status[st.PARTICLE], i)
+        v2 = v_i.norm_sqr()
+        if not (inside and v2 <= speed_limit * speed_limit and w_i.norm_sqr() < 1e30):  # NaN fails these too
+            finite = not (ti.math.isnan(p).any() or ti.math.isinf(p).any() or ti.math.isnan(v_i).any()
+                          or ti.math.isinf(v_i).any() or ti.math.isnan(w_i).any() or ti.math.isinf(w_i).any())
+            if not finite:
+                ti.atomic_or(s.status[st.FLAGS], st.NON_FINITE)
+                ti.atomic_min(s.status[st.PARTICLE], i)
+            elif not inside:
+                ti.atomic_or(s.status[st.FLAGS], st.OUTSIDE)
+                ti.atomic_min(s.status[st.PARTICLE], i)
+            elif v2 > speed_limit * speed_limit:
+                ti.atomic_or(s.status[st.FLAGS], st.SPEED)
+                ti.atomic_min(s.status[st.PARTICLE], i)

@@ -47,6 +47,21 @@ def test_non_finite_state_stops_with_diagnosis():
         sim.step(3)
 
 
+@pytest.mark.parametrize("name", ["x", "v", "omega"])
+def test_nan_in_any_state_array_stops_with_diagnosis(name):
+    """A NaN (as from a blown-up contact) in a position, velocity or spin trips the guard on the
+    next step, whatever the fast path of the guard skips."""
+    scene = Scene.from_arrays([[0.0, 0.0, 0.01], [0.005, 0.0, 0.01]], radii=R, floor=False, gravity=(0, 0, 0),
+                              domain_lo=(-1, -1, -1), domain_hi=(1, 1, 1))
+    sim = Simulator(scene)
+    arrays, meta = sim.save_state()
+    arrays[name] = arrays[name].copy()
+    arrays[name][np.flatnonzero(arrays["ids"] == 1)[0], 0] = np.nan  # arrays are in the internal order
+    sim.load_state(arrays, meta)
+    with pytest.raises(SimulationError, match="non-finite state: particle 1"):
+        sim.step(2)
+
+
 def test_bad_arrays_are_refused():
     with pytest.raises(ConfigError, match="non-finite"):
         Scene.from_arrays([[0, 0, np.nan]])
