@@ -43,14 +43,20 @@ def test_head_on_sphere_sphere(precision):
     material = Material(restitution=0.9, friction=0.0)
     t_c = material.collision_time(MASS / 2)
     dt = 0.05 * t_c
-    restitutions = []
-    for gap in (np.arange(8) + 0.5) / 8 * 1.0 * dt:
-        scene = Scene.from_arrays([[0, 0, 0], [2 * R + gap, 0, 0]], velocities=[[0.5, 0, 0], [-0.5, 0, 0]], radii=R,
-                                  floor=False, gravity=(0, 0, 0), particle_particle=material)
-        sim, overlaps, frames = _collide(scene, lambda f: 2 * R - np.linalg.norm(f.x[1] - f.x[0]), 60)
-        assert sim.t_c == pytest.approx(t_c) and sim.dt == pytest.approx(dt)
-        restitutions.append(frames[-1].v[1, 0] - frames[-1].v[0, 0])
-        assert _contact_time(overlaps, sim.dt) == pytest.approx(t_c, rel=0.01)
+    gaps = (np.arange(8) + 0.5) / 8 * 1.0 * dt  # [m]: at 1 m/s a gap of dt metres is one step's travel
+    # the eight pairs in one scene (one build), 10 radii apart: they never meet
+    x = [[x0 + dx, 10 * R * k, 0] for k, gap in enumerate(gaps) for x0, dx in ((0.0, 0.0), (2 * R + gap, 0.0))]
+    v = [[0.5, 0, 0], [-0.5, 0, 0]] * len(gaps)
+    scene = Scene.from_arrays(x, velocities=v, radii=R, floor=False, gravity=(0, 0, 0), particle_particle=material)
+
+    def overlaps_of(f):
+        return 2 * R - np.linalg.norm(f.x[1::2] - f.x[0::2], axis=1)
+
+    sim, overlaps, frames = _collide(scene, overlaps_of, 60)
+    assert sim.t_c == pytest.approx(t_c) and sim.dt == pytest.approx(dt)
+    restitutions = frames[-1].v[1::2, 0] - frames[-1].v[0::2, 0]
+    for k in range(len(gaps)):
+        assert _contact_time(overlaps[:, k], sim.dt) == pytest.approx(t_c, rel=0.01)
     assert np.mean(restitutions) == pytest.approx(0.9, rel=0.005)
     assert np.allclose(restitutions, 0.9, rtol=0.012)
 
