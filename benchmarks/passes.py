@@ -13,7 +13,6 @@ ti.sync before each clock stop), plus a neighbour rebuild:
 
     python benchmarks/passes.py [--threads 1 2] [--launches 100] [--repeats 5]
 """
-from __future__ import annotations
 
 import argparse
 import statistics
