@@ -1,7 +1,7 @@
 """The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
 then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
-small; `forces` and `integrate` are the same passes without and with only the move (for a force
-evaluation without a move, and for the per-phase profile).
+small. `forces` is the two passes without the move (a force evaluation; the per-phase profile),
+`integrate` the move alone.
 
 m (Model) holds what is fixed at build: radii, masses, materials m.pp and m.pw (k_n [N/m], b_n,
 k_t [N/m], b_t, mu), walls, guards; s (State) holds what changes. Arguments: cur (the list
