@@ -1,6 +1,6 @@
 """The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
 then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
-small. `forces` is the two passes without the move (a force evaluation; the per-phase profile),
+small. `step` without its move is a force evaluation (also the per-phase profile's first phase),
 `integrate` the move alone.
 
 m (Model) holds what is fixed at build: radii, masses, materials m.pp and m.pw (k_n [N/m], b_n,
@@ -51,26 +51,17 @@ def _record(i, m: ti.template(), s: ti.template(), worst):
 
 @ti.kernel
 def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float,
-         speed_limit: float):
-    """One time step: forces at the current state, then the move."""
+         speed_limit: float, move: ti.template()):
+    """One time step: forces at the current state, then (with `move`) the move. Without it, only
+    the forces and torques (the tangential springs advance as in a step)."""
     ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _pairs_of(i, m, s, cur, dt)
     ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
-        advance(i, m, s, dt, speed_limit)
-
-
-@ti.kernel
-def forces(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float):
-    """Forces and torques at the current state (advances the tangential springs as a step does)."""
-    ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
-        _pairs_of(i, m, s, cur, dt)
-    ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
-        _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
+        if ti.static(move):
+            advance(i, m, s, dt, speed_limit)
 
 
 @ti.kernel

@@ -402,7 +402,7 @@ class Simulator:
 
     def _force_pass(self) -> None:
         """Particle-particle and wall forces and torques into state.force / state.torque."""
-        kernels_step.forces(self.model, self.state, self._cur, *self._impeller_args())
+        kernels_step.step(self.model, self.state, self._cur, *self._impeller_args(), 0.0, False)
 
     def step(self, n: int = 1, timings: dict | None = None) -> None:
         """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips.
@@ -419,7 +419,7 @@ class Simulator:
         start = time.perf_counter()
         for _ in range(n):
             if timings is None:
-                kernels_step.step(md, s, self._cur, *self._impeller_args(), speed_limit)
+                kernels_step.step(md, s, self._cur, *self._impeller_args(), speed_limit, True)
             else:
                 self._force_pass()
                 clock.lap("forces")
