@@ -138,8 +138,15 @@ class ProtocolConfig:
 
     settle_s: float = 1.0
     spinup_revolutions: float = 2.0
+    spinup_ramp_s: float = 0.0
     colouring: str = "quadrants"
     run_s: float = 8.0
+
+    def spinup_duration_s(self, rpm: float) -> float:
+        """Spin-up time [s] at rpm [rev/min]: a linear ramp from rest over spinup_ramp_s turns
+        the impeller half as far as full speed would, so spin-up lasts spinup_ramp_s / 2 longer
+        than spinup_revolutions at full speed. 0 when rpm is 0."""
+        return self.spinup_revolutions * 60.0 / abs(rpm) + 0.5 * self.spinup_ramp_s if rpm else 0.0
 
 
 @dataclass(frozen=True)
@@ -347,7 +354,12 @@ def validate(c: Config) -> None:
     _positive(num, "numerics.", "skin_m")
     _require(num.max_neighbours >= 0, "numerics.max_neighbours", num.max_neighbours, "must be >= 0 (0 = automatic)")
     _require(num.reorder_every >= 0, "numerics.reorder_every", num.reorder_every, "must be >= 0 (0 = never)")
-    _non_negative(pro, "protocol.", "settle_s", "spinup_revolutions", "run_s")
+    _non_negative(pro, "protocol.", "settle_s", "spinup_revolutions", "spinup_ramp_s", "run_s")
+    if imp.rpm:
+        longest = 2.0 * pro.spinup_revolutions * 60.0 / abs(imp.rpm)
+        _require(pro.spinup_ramp_s <= longest, "protocol.spinup_ramp_s", pro.spinup_ramp_s,
+                 f"must be at most {longest:.4g} s: the ramp must end within protocol.spinup_revolutions "
+                 f"at impeller.rpm = {imp.rpm:g}")
     _require(pro.colouring in COLOURINGS, "protocol.colouring", pro.colouring, f"allowed: {', '.join(COLOURINGS)}")
     _positive(out, "output.", "frame_interval_s", "checkpoint_interval_s")
     _positive(c, "", "gravity_m_s2")

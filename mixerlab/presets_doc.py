@@ -64,6 +64,8 @@ DESCRIPTIONS = {
     "guards.energy_tolerance": "stop when the mechanical energy exceeds the impeller's work by this fraction",
     "protocol.settle_s": "settling time with the impeller at rest [s]",
     "protocol.spinup_revolutions": "impeller revolutions at impeller.rpm before recolouring",
+    "protocol.spinup_ramp_s": "time [s] for the impeller to ramp linearly from rest to impeller.rpm at the start of "
+                              "spin-up (0 = an impulsive start); spin-up lasts half the ramp longer",
     "protocol.colouring": f"labels set at the end of spin-up: one of {', '.join(COLOURINGS)}",
     "protocol.run_s": "run time after recolouring [s]",
     "output.path": "run file; '' = runs/<name>.h5 (--out overrides)",
@@ -102,7 +104,8 @@ steps through the stages below; a frame's `stage` observable is the index in
 
 - **fill**: loose, non-overlapping lattice fill; the count gives the target depth at solids
   fraction 0.60. **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller
-  at `impeller.rpm` for `protocol.spinup_revolutions`. **recolour**: labels by position at that
+  ramps linearly from rest to `impeller.rpm` over `protocol.spinup_ramp_s`, then turns at that
+  speed until it has made `protocol.spinup_revolutions` in all. **recolour**: labels by position at that
   instant (quadrants start at the impeller angle, so a blade lies on a boundary; 4 equal-area
   annuli; 4 equal layers of the measured bed). **run**: `protocol.run_s` more.
 - Frames at step 0, every `output.frame_interval_s` and at each stage boundary, with the

@@ -2,7 +2,8 @@
 
     fill      the shell is filled with loose, non-overlapping spheres (Scene.from_config)
     settle    impeller at rest for protocol.settle_s [s]
-    spinup    impeller at impeller.rpm for protocol.spinup_revolutions
+    spinup    impeller at impeller.rpm for protocol.spinup_revolutions, after a linear ramp from
+              rest over protocol.spinup_ramp_s [s] (0: an impulsive start)
     recolour  labels fixed by position at that instant (protocol.colouring)
     run       impeller at impeller.rpm for protocol.run_s [s]
 
@@ -32,8 +33,9 @@ COLOUR_CLASSES = 4
 class Schedule:
     """Stage boundaries and output events, in steps of dt [s] from the start of the run.
 
-    Steps 1..settle_end settle (impeller at rest), settle_end+1..spinup_end spin up, the labels
-    are set at spinup_end, and the run lasts to run_end. Frames are written at step 0, every
+    Steps 1..settle_end settle (impeller at rest), settle_end+1..spinup_end spin up (the first
+    ramp_steps of them at a rising speed), the labels are set at spinup_end, and the run lasts to
+    run_end. Frames are written at step 0, every
     frame_every steps and at each stage boundary; checkpoints every checkpoint_every steps (a
     multiple of frame_every, so each follows a frame) and at run_end.
     """
@@ -44,19 +46,28 @@ class Schedule:
     run_end: int
     frame_every: int
     checkpoint_every: int
+    ramp_steps: int = 0
 
     @classmethod
     def from_config(cls, config: Config, dt: float) -> "Schedule":
         """Stages of `config` in steps of dt [s]. Spin-up is skipped when the impeller does not turn."""
         pro, imp, out = config.protocol, config.impeller, config.output
         turning = imp.type != "none" and imp.rpm != 0
-        spinup_s = pro.spinup_revolutions * 60.0 / abs(imp.rpm) if turning else 0.0
+        spinup_s = pro.spinup_duration_s(imp.rpm) if turning else 0.0
         settle = round(pro.settle_s / dt)
         spinup = settle + round(spinup_s / dt)
         frame_every = max(1, round(out.frame_interval_s / dt))
         return cls(dt=dt, settle_end=settle, spinup_end=spinup, run_end=spinup + round(pro.run_s / dt),
                    frame_every=frame_every,
-                   checkpoint_every=frame_every * max(1, round(out.checkpoint_interval_s / (frame_every * dt))))
+                   checkpoint_every=frame_every * max(1, round(out.checkpoint_interval_s / (frame_every * dt))),
+                   ramp_steps=round(pro.spinup_ramp_s / dt) if turning else 0)
+
+    def speed_fraction(self, step: int) -> float:
+        """Impeller speed during `step` (from step - 1 to step) as a fraction of impeller.rpm:
+        0 while settling, rising linearly over the ramp's steps, then 1."""
+        if step <= self.settle_end:
+            return 0.0
+        return min(1.0, (step - self.settle_end) / self.ramp_steps) if self.ramp_steps else 1.0
 
     def stage(self, step: int) -> int:
         """Index into STAGES of the stage that step lies in (step 0 is the fill)."""
@@ -178,18 +189,21 @@ class Protocol:
             self.recolour()
 
     def _set_controls(self) -> None:
-        """The impeller rests until the end of settling, then turns at impeller.rpm."""
+        """The impeller's speed for the next step: at rest until the end of settling, then ramped up to impeller.rpm."""
         imp = self.config.impeller
         self.sim.control.direction = imp.direction
-        self.sim.set_rpm(0.0 if self.sim.steps < self.schedule.settle_end else imp.rpm)
+        self.sim.set_rpm(imp.rpm * self.schedule.speed_fraction(self.sim.steps + 1))
 
     def advance(self, max_steps: int) -> int:
-        """Step until the next event or for max_steps, whichever comes first; return the step reached."""
+        """Step until the next event or for max_steps, whichever comes first; return the step reached.
+        During the ramp the speed is set before every step."""
         sim, sch = self.sim, self.schedule
         start = sim.steps
         target = min(sch.next_event(start), start + max(1, max_steps))
-        self._set_controls()
-        sim.step(target - start)
+        while sim.steps < target:
+            self._set_controls()
+            ramping = sch.settle_end < sim.steps + 1 < sch.settle_end + sch.ramp_steps
+            sim.step(1 if ramping else target - sim.steps)
         if target == sch.spinup_end:
             self.recolour()
         return target

@@ -11,6 +11,7 @@ import html
 import json
 from pathlib import Path
 
+from .config import ProtocolConfig
 from .figures import run_figures, table1_figure
 from .io import read_run
 from .report import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, RunAnalysis, analyze_run
@@ -119,5 +120,6 @@ def run_is_complete(path: Path) -> bool:
     run = read_run(path)
     pro = run.parameters["protocol"]
     rpm = abs(float(run.parameters["impeller"]["rpm"]))
-    total = float(pro["settle_s"]) + (float(pro["spinup_revolutions"]) * 60 / rpm if rpm else 0.0) + float(pro["run_s"])
+    spinup_s = ProtocolConfig(**pro).spinup_duration_s(rpm)
+    total = float(pro["settle_s"]) + spinup_s + float(pro["run_s"])
     return run.n_frames > 0 and run.times[-1] >= total - 1e-3

@@ -48,7 +48,7 @@ def protocol_schedule(config: Config) -> list[tuple[float, float]]:
     """(duration [s], rpm) stages: settle at rest, spin up, run."""
     rpm = config.impeller.rpm
     pro = config.protocol
-    spin_up = pro.spinup_revolutions * 60.0 / rpm if rpm else 0.0
+    spin_up = pro.spinup_duration_s(rpm)  # the ramp, if any, is run at full speed here
     return [(pro.settle_s, 0.0), (spin_up, rpm), (pro.run_s, rpm)]
 
 

@@ -33,6 +33,8 @@ BAD_SETTINGS = [
     ("impeller.type=paddle", "impeller.type", "blade, disc, none"),
     ("protocol.colouring=stripes", "protocol.colouring", "quadrants, annuli, layers"),
     ("protocol.settle_s=-1", "protocol.settle_s", ">= 0"),
+    ("protocol.spinup_ramp_s=-0.1", "protocol.spinup_ramp_s", ">= 0"),
+    ("protocol.spinup_ramp_s=2.5", "protocol.spinup_ramp_s", "must end within protocol.spinup_revolutions"),
     ("output.frame_interval_s=0", "output.frame_interval_s", "> 0"),
 ]
 
@@ -95,8 +97,11 @@ def test_paper_presets_are_the_paper(impeller, colouring):
 @pytest.mark.parametrize("case", ["blade-quadrants", "blade-annuli", "disc-quadrants", "disc-annuli"])
 def test_fast_presets_are_the_paper_with_coarser_stiffer_particles_and_fit_the_budget(case):
     fast, paper = _load(f"fast-{case}"), _load(f"paper-{case}")
+    # The paper case alone ramps its start and widens the overlap guard: its impulsive start
+    # overlapped 13 %; the fast cases started impulsively within the 10 % guard (both measured).
     assert fast.replace(name=paper.name, particles=paper.particles, material=paper.material,
-                        impeller=paper.impeller, output=paper.output) == paper
+                        impeller=paper.impeller, output=paper.output, guards=paper.guards,
+                        protocol=replace(fast.protocol, spinup_ramp_s=paper.protocol.spinup_ramp_s)) == paper
     fp, pp = fast.particles, paper.particles
     scale = fp.diameter_min_m / pp.diameter_min_m
     gap = fast.impeller.blade_wall_clearance_m  # the same blade-wall gap in particle diameters

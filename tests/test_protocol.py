@@ -11,7 +11,9 @@ import pytest
 from mixerlab.config import Config
 from mixerlab.fill import fill_shell
 from mixerlab.io import read_run
-from mixerlab.protocol import FILL, RECOLOUR, RUN, SETTLE, SPINUP, Schedule, colour_labels, measure_bed
+from mixerlab.protocol import FILL, RECOLOUR, RUN, SETTLE, SPINUP, Protocol, Schedule, colour_labels, measure_bed
+from mixerlab.scene import Scene
+from mixerlab.simulator import Simulator
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 
@@ -34,6 +36,36 @@ def test_schedule_skips_the_spinup_when_the_impeller_does_not_turn():
     for impeller in ({"type": "none"}, {"rpm": 0.0}):
         s = Schedule.from_config(Config.from_dict({"impeller": impeller}), dt=0.01)
         assert s.spinup_end == s.settle_end == 100 and s.stage(100) == RECOLOUR
+
+
+def test_schedule_ramps_the_impeller_up_and_lengthens_the_spinup_by_half_the_ramp():
+    config = Config.from_dict({"impeller": {"rpm": 60.0}, "protocol": {"settle_s": 1.0, "spinup_revolutions": 2.0,
+                                                                       "spinup_ramp_s": 0.5, "run_s": 3.0}})
+    s = Schedule.from_config(config, dt=0.01)
+    # 2 rev at 1 rev/s: the ramp turns 0.25 rev in 0.5 s, the rest takes 1.75 s -> 2.25 s of spin-up
+    assert (s.settle_end, s.ramp_steps, s.spinup_end, s.run_end) == (100, 50, 325, 625)
+    assert [s.speed_fraction(k) for k in (1, 100, 101, 125, 149, 150, 325, 625)] == [
+        0.0, 0.0, 0.02, 0.5, 0.98, 1.0, 1.0, 1.0]
+
+
+def test_protocol_ramp_turns_the_impeller_the_requested_revolutions():
+    """The smoke scene is ramped over a quarter of its spin-up; the impeller angle at recolouring
+    is spinup_revolutions x 2 pi, to within the half step the discrete ramp adds (omega dt / 2)."""
+    config = Config.from_toml(PRESETS / "smoke.toml", ["protocol.spinup_ramp_s=0.02", "protocol.settle_s=0.002"])
+    sim = Simulator(Scene.from_config(config))
+    protocol = Protocol(config, sim)
+    sch = protocol.schedule
+    protocol.begin()
+    rpms = []
+    while sim.steps < sch.spinup_end:
+        step = protocol.advance(1)
+        rpms.append((step, sim.control.rpm))
+    ramp = [rpm for step, rpm in rpms if sch.settle_end < step <= sch.settle_end + sch.ramp_steps]
+    assert len(ramp) == sch.ramp_steps > 10
+    assert np.allclose(ramp, config.impeller.rpm * np.arange(1, sch.ramp_steps + 1) / sch.ramp_steps)
+    omega = 2 * math.pi * config.impeller.rpm / 60.0
+    assert sim.control.angle == pytest.approx(2 * math.pi * config.protocol.spinup_revolutions,
+                                              abs=omega * sim.dt)
 
 
 def _cubic_bed(layers: int, side: int, r: float):
