@@ -27,8 +27,9 @@ from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
 PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
-# With the thread count left to the machine, scenes of fewer particles run every loop on the calling
+# Scenes of fewer particles on one thread (or the machine's choice) run every loop on the calling
 # thread: handing a loop to the thread pool costs about 65 us here, more than such a loop's work.
+# Larger scenes always use the pool: a serial loop of the step kernel runs ~1.4x slower (measured).
 SERIAL_BELOW = 1500
 MAX_CELLS = 8_000_000  # cap on the cell-list grid
 
@@ -38,14 +39,16 @@ class SimulationError(RuntimeError):
 
 
 def neighbour_slots(radius: np.ndarray, skin: float) -> int:
-    """Slots per particle that hold every neighbour of the largest sphere among the smallest ones.
+    """Starting slots per particle row: half the neighbours the largest sphere can have among the
+    smallest ones (a half list holds each pair once, in one of its two rows); rows that need more
+    grow the lists (Simulator._grow).
 
     Neighbours (radius r_min) of a sphere of radius r_max lie within r_max + 2 r_min + skin of its
     centre; at most the packing limit of that shell's volume can be filled by them.
     """
     r0, r1 = float(radius.min()), float(radius.max())
     shell = (r1 + 2 * r0 + skin) ** 3 - r1**3
-    return max(8, math.ceil(PACKING_LIMIT * shell / r0**3))
+    return max(8, math.ceil(0.5 * PACKING_LIMIT * shell / r0**3))
 
 
 def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
@@ -170,7 +173,7 @@ class Simulator:
         self.dt = scene.time_step()
         self.t_c = scene.collision_time()
         self._generation = runtime.init(self.arch, self.precision, threads or 0)
-        self.serial = self.arch == "cpu" and (threads == 1 or (not threads and scene.n < SERIAL_BELOW))
+        self.serial = self.arch == "cpu" and (threads or 0) <= 1 and scene.n < SERIAL_BELOW
         self.fp = ti.f64 if self.precision == "float64" else ti.f32
         self.friction = scene.friction
         self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
@@ -593,7 +596,7 @@ class Simulator:
         arrays = self._state_arrays()
         arrays.update(ids=self._ids.copy(), labels=self.labels.copy())
         meta = {"t": self.t, "steps": self.steps, "rebuilds": self._rebuilds, "angle": self.control.angle,
-                "rpm": self.control.rpm, "direction": self.control.direction, "slots": self.state.slots,
+                "rpm": self.control.rpm, "direction": self.control.direction,
                 "precision": self.precision, "n": self.scene.n}
         return arrays, meta
 
@@ -602,13 +605,15 @@ class Simulator:
         if int(meta["n"]) != self.scene.n or meta["precision"] != self.precision:
             raise SimulationError(f"state of {meta['n']} particles in {meta['precision']} does not fit this "
                                   f"simulator ({self.scene.n} particles in {self.precision})")
-        if int(meta["slots"]) != self.state.slots:
+        arrays = _half_lists(arrays)
+        need = _slots_needed(arrays, int(meta["rebuilds"]) % 2)
+        if need > self.state.slots:
             self._tree.destroy()
-            self._allocate(int(meta["slots"]))
+            self._allocate(math.ceil(1.25 * need))
         self._ids = np.asarray(arrays["ids"]).copy()
         self.labels = np.asarray(arrays["labels"]).copy()
         self._load_model(self.scene)
-        self._restore(_half_lists(arrays))
+        self._restore(arrays)
         self.state.status.fill(0)
         self.state.status[st.PARTICLE] = st.NO_PARTICLE
         self.t, self.steps, self._rebuilds = float(meta["t"]), int(meta["steps"]), int(meta["rebuilds"])
@@ -625,6 +630,14 @@ class Simulator:
     def close(self) -> None:
         """Free the fields."""
         self._tree.destroy()
+
+
+def _slots_needed(arrays: dict, cur: int) -> int:
+    """Slots per row that hold both saved list buffers and the reverse rows of buffer `cur`."""
+    nbr, nbr_n = arrays["nbr"], arrays["nbr_n"]
+    used = np.arange(nbr.shape[2])[None, :] < nbr_n[cur][:, None]
+    partners = np.bincount(nbr[cur][used], minlength=nbr.shape[1])
+    return int(max(nbr_n.max(initial=0), partners.max(initial=0)))
 
 
 def _half_lists(arrays: dict) -> dict:
