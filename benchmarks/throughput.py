@@ -5,8 +5,9 @@ mu = 0.4, dt = 9 us, in a 75 mm-diameter shell with the 2-arm blade at 100 rpm. 
 settled once (impeller at rest) and cached under .cache/; later runs start from the cache.
 
 Prints, for each thread count and scene variant: compile (first call) time, particle-steps per
-second (median and spread over repeats, after a warm-up, with ti.sync before each clock stop) and
-the time per phase.
+second (median and spread over repeats, after a warm-up of 50 steps, with ti.sync before each
+clock stop) and the time per phase. Every repeat restarts from the state saved after the warm-up,
+so each times the same stretch of the same run and the spread is the machine's noise.
 
     python benchmarks/throughput.py [--particles 35000] [--steps 400] [--repeats 5] [--threads 1 2]
 """
@@ -73,9 +74,11 @@ def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, re
     sim.step(1)
     ti.sync()
     first = time.perf_counter() - start
-    sim.step(50)  # warm-up
+    sim.step(50)  # warm-up: the blade gets going
+    warm = sim.save_state()
     rates, phases = [], {}
-    for _ in range(repeats):
+    for _ in range(repeats):  # each repeat times the same stretch of the same run
+        sim.load_state(*warm)
         start = time.perf_counter()
         sim.step(steps)
         ti.sync()
