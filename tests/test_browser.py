@@ -111,6 +111,10 @@ def test_rpm_slider_and_impeller_dropdown_drive_the_simulation(lab, page):
         snap = server.last_drawn
         return snap.frame.t, server.drawn_angle, snap.status
 
+    deadline = time.monotonic() + 30  # the page draws the switched scene a little after the controller has it
+    while not (server.last_drawn.status["impeller"] == "disc" and server.last_drawn.status["rpm"] == rpm):
+        assert time.monotonic() < deadline, "the page never drew the disc at the new rpm"
+        time.sleep(0.1)
     time.sleep(1.0)
     t0, a0, st0 = sample()
     deadline = time.monotonic() + 30
