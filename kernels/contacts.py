@@ -1,8 +1,8 @@
 """Particle-particle contact forces, each pair once, gathered without atomics on floats (so runs
 are bit-identical at any thread count).
 
-m (Model) and s (State) as in mixerlab/simulator.py. The list row of particle i holds its partners
-j > i: s.nbr[cur, i, :s.nbr_n[cur, i]] (half lists); s.xi[cur, i, a] is the tangential spring of
+m (Model) and s (State) as in mixerlab/simulator.py. The list row of particle i holds the partners
+of the pairs it owns (each pair is in one row, neighbours.build_lists): s.nbr[cur, i, :s.nbr_n[cur, i]]; s.xi[cur, i, a] is the tangential spring of
 slot a [m], seen from i. Bit a % 32 of s.touch[i, a // 32] is set when slot a touches (at the last
 pass, or may: the neighbour build sets every bit), so an opened contact drops its spring with one
 write, not one per step. First pass (pair_sum): the row owner evaluates each of its pairs, sums

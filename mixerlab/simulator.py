@@ -27,10 +27,6 @@ from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
 PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
-# Scenes of fewer particles on one thread (or the machine's choice) run every loop on the calling
-# thread: handing a loop to the thread pool costs about 65 us here, more than such a loop's work.
-# Larger scenes always use the pool: a serial loop of the step kernel runs ~1.4x slower (measured).
-SERIAL_BELOW = 1500
 MAX_CELLS = 8_000_000  # cap on the cell-list grid
 
 
@@ -67,11 +63,13 @@ class Model:
     [1/(kg m^2)], I = 2/5 m r^2. 0-d: materials pp, pw (k_n [N/m], b_n, k_t [N/m], b_t, mu; b = 2 zeta sqrt(k), law.py);
     wall (walls.WALL_SIZE,) where the walls are [m]; gravity (3,) [m/s^2]; skin [m]; overlap_limit;
     grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
-    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds),
-    serial (every loop on the calling thread)."""
+    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds).
 
-    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds,
-                 serial: bool):
+    Every particle loop runs on Taichi's thread pool, even on one thread: a loop serialised in
+    the kernel compiles to other float arithmetic (fast math), so its trajectories would differ
+    in the last bits from those of any thread count."""
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds):
         for name in ("radius", "mass", "inv_mass", "inv_inertia"):
             setattr(self, name, _field(fb, fp, (n,)))
         for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("gravity", 3), ("grid_lo", 3),
@@ -80,13 +78,13 @@ class Model:
         for name in ("skin", "overlap_limit", "grid_inv"):
             setattr(self, name, _field(fb, fp))
         self.grid_dims = _field(fb, ti.i32, (3,))
-        self.friction, self.guards, self.walls, self.serial = friction, guards, walls, serial
+        self.friction, self.guards, self.walls = friction, guards, walls
 
 
 @ti.data_oriented
 class State:
     """Changes every step. x, v, omega, force, torque (N, 3) [m, m/s, rad/s, N, N m];
-    x_ref (N, 3) positions at the last rebuild; half neighbour lists (partners j > i) nbr (2, N, K),
+    x_ref (N, 3) positions at the last rebuild; half neighbour lists (each pair in one row) nbr (2, N, K),
     nbr_n (2, N) and their tangential springs xi (2, N, K, 3) [m] (double-buffered); where each
     particle is the partner, rev (N, K) and rev_n (N,), and each slot's place there rpos (N, K); the
     pair force and n x f delivered there, rf, rc (N, K, 3) [N];
@@ -173,7 +171,6 @@ class Simulator:
         self.dt = scene.time_step()
         self.t_c = scene.collision_time()
         self._generation = runtime.init(self.arch, self.precision, threads or 0)
-        self.serial = self.arch == "cpu" and (threads or 0) <= 1 and scene.n < SERIAL_BELOW
         self.fp = ti.f64 if self.precision == "float64" else ti.f32
         self.friction = scene.friction
         self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
@@ -228,7 +225,7 @@ class Simulator:
     def _allocate(self, slots: int) -> None:
         n = self.scene.n
         fb = ti.FieldsBuilder()
-        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds(), self.serial)
+        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds())
         self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
         self._tree = fb.finalize()
 
@@ -641,11 +638,15 @@ def _slots_needed(arrays: dict, cur: int) -> int:
 
 
 def _half_lists(arrays: dict) -> dict:
-    """Arrays whose lists keep only partners j > i (a state saved with full lists, each pair in
-    both rows, keeps the lower index's row and spring); unchanged when they already do."""
+    """Arrays whose lists hold each pair once: a list buffer saved full (each pair in both rows)
+    keeps the lower index's row and spring; unchanged when they already do."""
     nbr, nbr_n = arrays["nbr"], arrays["nbr_n"]
     used = np.arange(nbr.shape[2])[None, None, :] < nbr_n[:, :, None]
-    keep = used & (nbr > np.arange(nbr.shape[1])[None, :, None])
+    owner = np.broadcast_to(np.arange(nbr.shape[1])[None, :, None], nbr.shape)
+    keep = used & (nbr > owner)
+    for b in range(2):
+        if not _each_pair_twice(owner[b][used[b]], nbr[b][used[b]]):
+            keep[b] = used[b]
     if np.array_equal(keep, used):
         return arrays
     order = np.argsort(~keep, axis=2, kind="stable")  # kept slots first, in their order
@@ -654,3 +655,9 @@ def _half_lists(arrays: dict) -> dict:
         out["xi"] = np.take_along_axis(arrays["xi"], order[..., None], axis=2)
     return out
 
+
+def _each_pair_twice(owner: np.ndarray, partner: np.ndarray) -> bool:
+    """Whether list entries (owner, partner) hold every pair in both rows (a full list)."""
+    forward = np.sort(owner.astype(np.int64) << 32 | partner)
+    backward = np.sort(partner.astype(np.int64) << 32 | owner)
+    return len(forward) > 0 and np.array_equal(forward, backward)

@@ -76,6 +76,34 @@ def test_history_survives_rebuilds_and_reordering():
     assert abs(finals[0].omega[0, 2]) > 1.0  # the tangential spring really acted
 
 
+def test_history_follows_a_pair_that_changes_row():
+    """A pair sits in the row of the particle in the earlier cell (of the lower index in one cell).
+    A sheared pair tilted across a cell face and drifting through it changes row twice while it
+    touches (the leading sphere crosses first): its tangential spring goes with it (negated), and
+    the result equals a run that never rebuilds."""
+    r = 0.00075
+    face = -0.01 + 7 * (2 * r + 2e-6)  # a y face of the small-skin run's cells
+    left = np.array([0.0, face - 1e-4, 0.01])
+    right = np.array([np.sqrt((2 * r) ** 2 - 3e-4**2), face - 4e-4, 0.01])  # just touching
+    axis = (right - left) / np.linalg.norm(right - left)
+    drift, shear = np.array([0.0, 5.0, 0.0]), np.array([0.0, 0.0, 0.05])
+    x, v = [right, left], [drift - 0.05 * axis - shear, drift + 0.05 * axis + shear]
+    common = dict(radii=r, floor=False, gravity=(0, 0, 0), particle_particle=Material(friction=0.9),
+                  domain_lo=(-0.01, -0.01, 0), domain_hi=(0.01, 0.01, 0.02), reorder_every=0)
+    finals, rows = [], set()
+    for skin in (2e-6, 3e-3):
+        sim = Simulator(Scene.from_arrays(x, v, skin=skin, **common), precision="float64")
+        for _ in range(40):
+            sim.step(1)
+            if skin < 1e-5:
+                rows.add(tuple(sim.state.touching.to_numpy()))  # touching pairs per row
+        finals.append(sim.frame())
+    assert {(1, 0), (0, 1)} <= rows  # the contact was held in either particle's row
+    assert sim.diagnostics()["rebuilds"] < 3 and finals[0].omega[0, 0] > 1.0  # the spring acted
+    np.testing.assert_allclose(finals[0].v, finals[1].v, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(finals[0].omega, finals[1].omega, rtol=1e-9, atol=1e-9)
+
+
 def test_neighbour_buffer_grows_instead_of_clipping():
     """With 8 slots and a dense cluster, the lists grow to hold every neighbour (each pair sits in
     the row of its lower index, so a row needs up to the larger of a particle's higher and lower
