@@ -178,7 +178,6 @@ def build_reverse(m: ti.template(), s: ti.template(), cur: int):
                 s.rev[i, b + 1] = s.rev[i, b]
                 b -= 1
             s.rev[i, b + 1] = e
-    for i in range(s.rev_n.shape[0]):
-        for e in range(s.rev_n[i]):
+        for e in range(n):  # each slot is in one reverse row: one writer
             k = s.rev[i, e] // K
             s.rpos[k, s.rev[i, e] - k * K] = e

@@ -25,8 +25,12 @@ def init(arch: str = "cpu", precision: str = "float32", threads: int = 0) -> int
         return _generation
     fp = ti.f64 if precision == "float64" else ti.f32
     ti_arch = getattr(ti, arch)
+    # IEEE arithmetic (fast_math off): with Taichi's fast math LLVM may reassociate, contract and
+    # assume no inf/NaN, so a result depends on how a loop was optimised (a serialised loop gave
+    # other last bits than the thread pool) and the NaN/inf guards are not sure to survive.
+    # Measured cost: about 5 % of a step.
     ti.init(arch=ti_arch, default_fp=fp, default_ip=ti.i32, cpu_max_num_threads=threads,
-            log_level=ti.WARN, offline_cache=True)
+            log_level=ti.WARN, offline_cache=True, fast_math=False)
     got = ti.lang.impl.current_cfg().arch
     if got != ti_arch and not (arch == "cpu" and got in (ti.x64, ti.arm64)):
         _current = None

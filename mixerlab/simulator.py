@@ -65,9 +65,9 @@ class Model:
     grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
     the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds).
 
-    Every particle loop runs on Taichi's thread pool, even on one thread: a loop serialised in
-    the kernel compiles to other float arithmetic (fast math), so its trajectories would differ
-    in the last bits from those of any thread count."""
+    Every particle loop runs on Taichi's thread pool, even on one thread: one compiled code path
+    for every thread count (with fast math, a loop serialised in the kernel had given other last
+    bits)."""
 
     def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds):
         for name in ("radius", "mass", "inv_mass", "inv_inertia"):
