@@ -62,7 +62,7 @@ HALF_STENCIL = ((0, 0, 0),) + tuple((dz, dy, dx) for dz in (-1, 0, 1) for dy in 
 
 
 @ti.kernel
-def build_lists(m: ti.template(), s: ti.template(), cur: int):
+def build_lists(m: ti.template(), s: ti.template(), cur: int, renumbered: int):
     """Verlet list of every particle into buffer `cur`: its partners j with |x_i - x_j| < r_i + r_j + skin
     that are in a later cell, or in its own cell with j > i (each pair in one row: half lists).
 
@@ -70,8 +70,9 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int):
     on it. Rows are sorted by partner index (so force sums run in a fixed order whatever the
     thread count). Each slot's tangential spring is carried over from the previous list (buffer
     1 - cur) when the pair was there, in this row or, seen from the partner (negated), in its
-    row: a pair changes row when one of its particles changes cell. Overflow sets
-    NEIGHBOUR_OVERFLOW and reports the count needed.
+    row: a pair changes row when one of its particles changes cell. With `renumbered` the
+    particles were re-sorted since that list was built, which numbers particle k s.old_slot[k].
+    Overflow sets NEIGHBOUR_OVERFLOW and reports the count needed.
     """
     K = ti.static(s.nbr.shape[2])
     old = 1 - cur
@@ -111,23 +112,42 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int):
             s.nbr[cur, i, a] = row[a]
         s.nbr_n[cur, i] = n
         if ti.static(m.friction):
-            o = 0
-            n_old = s.nbr_n[old, i]
-            for a in range(n):
-                j = row[a]
-                while o < n_old and s.nbr[old, i, o] < j:
-                    o += 1
-                h = ti.Vector([0.0, 0.0, 0.0])
-                if o < n_old and s.nbr[old, i, o] == j:
-                    h = s.xi[old, i, o]
-                else:  # a new pair, or one that was in the partner's row
-                    for b in range(s.nbr_n[old, j]):
-                        if s.nbr[old, j, b] == i:
-                            h = -s.xi[old, j, b]
-                s.xi[cur, i, a] = h
+            if renumbered:
+                _carry_renumbered(i, n, row, s, cur, old)
+            else:
+                o = 0
+                n_old = s.nbr_n[old, i]
+                for a in range(n):
+                    j = row[a]
+                    while o < n_old and s.nbr[old, i, o] < j:
+                        o += 1
+                    h = ti.Vector([0.0, 0.0, 0.0])
+                    if o < n_old and s.nbr[old, i, o] == j:
+                        h = s.xi[old, i, o]
+                    else:  # a new pair, or one that was in the partner's row
+                        for b in range(s.nbr_n[old, j]):
+                            if s.nbr[old, j, b] == i:
+                                h = -s.xi[old, j, b]
+                    s.xi[cur, i, a] = h
         for w in range(s.touch.shape[1]):
             s.touch[i, w] = -1  # any slot may hold a spring or a force: the next pass sorts them out
         s.x_ref[i] = p
+
+
+@ti.func
+def _carry_renumbered(i, n, row, s: ti.template(), cur, old):
+    """The springs of row i (n partners `row`) from list buffer `old`, numbered before a re-sort."""
+    oi = s.old_slot[i]
+    for a in range(n):
+        oj = s.old_slot[row[a]]
+        h = ti.Vector([0.0, 0.0, 0.0])
+        for b in range(s.nbr_n[old, oi]):
+            if s.nbr[old, oi, b] == oj:
+                h = s.xi[old, oi, b]
+        for b in range(s.nbr_n[old, oj]):
+            if s.nbr[old, oj, b] == oi:
+                h = -s.xi[old, oj, b]
+        s.xi[cur, i, a] = h
 
 
 @ti.kernel

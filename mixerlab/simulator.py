@@ -90,7 +90,8 @@ class State:
     pair force and n x f delivered there, rf, rc (N, K, 3) [N];
     xi_wall (N, W, 3) [m] per wall slot; touch (N, ceil(K/32)), wall_touch (N,) int32 bits of the
     slots that touched at the last pass (kernels/contacts.py);
-    cell list arrays; status (STATUS_SIZE,) int32. Per particle, so that no two threads write one
+    cell list arrays; old_slot (N,) after a reorder, each slot's number in the lists until the next
+    build; status (STATUS_SIZE,) int32. Per particle, so that no two threads write one
     place: touching (N,) pairs in its row touching at the last pass; worst (N,) largest overlap /
     contact diameter since the host last took it; work (N,) float64 work the impeller did on it [J]
     since the host last took it."""
@@ -117,6 +118,7 @@ class State:
         self.cell_start = _field(fb, ti.i32, (cells + 1,))
         self.status = _field(fb, ti.i32, (st.STATUS_SIZE,))
         self.touching = _field(fb, ti.i32, (n,))
+        self.old_slot = _field(fb, ti.i32, (n,))
         self.worst = _field(fb, fp, (n,))
         self.work = _field(fb, ti.f64, (n,))
         self.slots = slots
@@ -185,6 +187,7 @@ class Simulator:
         self._wall_steps = 0
         self._work_taken = 0.0  # [J] and the overlap maximum the per-particle fields were reset from
         self._overlap_taken = 0.0
+        self._old_slots = None  # after a reorder, until the next build: each slot's number in the lists
         self._grid(scene)
         self._allocate(scene.max_neighbours or neighbour_slots(scene.radius, scene.skin))
         self._load_model(scene)
@@ -265,8 +268,12 @@ class Simulator:
         md, s = self.model, self.state
         neighbours.bin_particles(md, s)
         s.status[st.NEIGHBOURS_NEEDED] = 0
-        neighbours.build_lists(md, s, self._cur)
-        self._build_reverse()
+        renumbered = self._old_slots is not None
+        if renumbered:
+            s.old_slot.from_numpy(self._old_slots)
+        neighbours.build_lists(md, s, self._cur, int(renumbered))
+        self._build_reverse()  # on overflow this grows the lists and comes back here
+        self._old_slots = None
 
     def _build_reverse(self) -> None:
         """Where each particle is the partner, from the current lists; grows them on overflow."""
@@ -289,53 +296,26 @@ class Simulator:
         self._rebuild()
 
     def _reorder(self) -> None:
-        """Renumber particles by cell (then by scene index) so neighbours sit close in memory."""
-        x = self.state.x.to_numpy().astype(np.float64)
+        """Renumber particles by cell (then by scene index) so neighbours sit close in memory.
+
+        The particle arrays are permuted here; the lists keep the old numbers until the build
+        that follows, which finds each pair's spring through old_slot (new slot -> old slot)."""
+        s = self.state
+        x = s.x.to_numpy().astype(np.float64)
         cell = np.floor((x - self.domain[0]) / self.cell).astype(np.int64)
         cell = np.clip(cell, 0, self.dims - 1)
         key = (cell[:, 2] * self.dims[1] + cell[:, 1]) * self.dims[0] + cell[:, 0]
         perm = np.lexsort((self._ids, key))
         if np.array_equal(perm, np.arange(len(perm))):
             return
-        saved = self._state_arrays()
-        inverse = np.empty_like(perm)
-        inverse[perm] = np.arange(len(perm))
-        for name in ("x", "v", "omega", "x_ref", "xi_wall"):
-            if saved[name].shape[0] == len(perm):
-                saved[name] = saved[name][perm]
-        saved.update(self._renumbered_lists(saved, inverse))
+        for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work"):
+            field = getattr(s, name)
+            if field.shape[0] == len(perm):
+                field.from_numpy(field.to_numpy()[perm])
         self._ids = self._ids[perm]
-        if saved["nbr"].shape[2] > self.state.slots:
-            self._tree.destroy()
-            self._allocate(saved["nbr"].shape[2])
         self._load_model(self.scene)
-        self._restore(saved)
-
-    def _renumbered_lists(self, saved: dict, inverse: np.ndarray) -> dict:
-        """The current half lists and springs with particle k renamed inverse[k]: a pair whose
-        order flips moves to the other particle's row, its spring seen from there (negated).
-        Rows come out sorted; the other buffer is left empty (the next build refills it)."""
-        nbr, nbr_n, xi, cur = saved["nbr"], saved["nbr_n"], saved["xi"], self._cur
-        rows, slots = np.nonzero(np.arange(nbr.shape[2])[None, :] < nbr_n[cur][:, None])
-        a, b = inverse[rows], inverse[nbr[cur][rows, slots]]
-        swap = a > b
-        own, partner = np.where(swap, b, a), np.where(swap, a, b)
-        order = np.lexsort((partner, own))
-        own, partner = own[order], partner[order]
-        counts = np.bincount(own, minlength=nbr.shape[1])
-        most = int(counts.max(initial=0))
-        k = nbr.shape[2] if most <= nbr.shape[2] else math.ceil(1.25 * most)
-        place = np.arange(len(own)) - (np.cumsum(counts) - counts)[own]
-        new_nbr = np.zeros((2, nbr.shape[1], k), np.int32)
-        new_nbr[cur][own, place] = partner
-        new_n = np.zeros_like(nbr_n)
-        new_n[cur] = counts
-        new_xi = np.zeros((2, nbr.shape[1], k, 3), xi.dtype) if self.friction else xi
-        if self.friction:
-            h = xi[cur][rows, slots]
-            h[swap] *= -1.0
-            new_xi[cur][own, place] = h[order]
-        return {"nbr": new_nbr, "nbr_n": new_n, "xi": new_xi}
+        old = perm if self._old_slots is None else self._old_slots[perm]  # lists still numbered before a pending renumbering
+        self._old_slots = old.astype(np.int32)
 
     def _state_arrays(self) -> dict:
         s = self.state

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from mixerlab import Material, Scene, Simulator
+from mixerlab.config import Config, ParticlesConfig, ShellConfig
 
 
 def _dense(rng, n=3000, box=0.016):
@@ -74,6 +75,28 @@ def test_history_survives_rebuilds_and_reordering():
         assert (rebuilds > 10) == (skin < 1e-5)
     np.testing.assert_allclose(finals[0].v, finals[1].v, rtol=1e-9, atol=1e-12)
     assert abs(finals[0].omega[0, 2]) > 1.0  # the tangential spring really acted
+
+
+def test_reordering_at_every_rebuild_keeps_every_spring():
+    """A settling frictional bed stirred by the blade, lists rebuilt every few steps: renumbering the
+    particles at every rebuild (the lists are rebuilt with the springs found through the old
+    numbers) gives the run that is never renumbered, to float64 rounding (sums in another order);
+    dropping the springs at a renumbering would differ in the first digit."""
+    config = Config(shell=ShellConfig(radius_m=0.01, height_m=0.03), particles=ParticlesConfig(count=600, bed_depth_m=0.008))
+    scene = Scene.from_config(config).replace(rpm=0.0)
+    sim = Simulator(scene, precision="float64")
+    sim.step(int(0.05 / sim.dt))
+    f = sim.frame()
+    bed = scene.replace(x=f.x, v=f.v, omega=f.omega, rpm=300.0, skin=2e-5)
+    runs = []
+    for every in (1, 0):
+        sim = Simulator(bed.replace(reorder_every=every), precision="float64")
+        sim.step(300)
+        runs.append((sim.frame(), sim._ids, sim.diagnostics()))
+    (a, ids_a, d), (b, ids_b, _) = runs
+    assert d["rebuilds"] > 50 and d["contacts"] > 400 and not np.array_equal(ids_a, ids_b)
+    np.testing.assert_allclose(a.v, b.v, rtol=0, atol=1e-9 * np.abs(b.v).max())
+    np.testing.assert_allclose(a.omega, b.omega, rtol=0, atol=1e-9 * np.abs(b.omega).max())
 
 
 def test_history_follows_a_pair_that_changes_row():
