@@ -32,9 +32,11 @@ def flat(c, m: ti.template()):
 def bin_particles(m: ti.template(), s: ti.template()):
     """Counting sort of particles into cells: count, exclusive prefix sum, scatter indices, then
     each cell's few indices sorted ascending (the scatter order depends on thread timing)."""
+    ti.loop_config(serialize=m.serial)
     for c in range(s.cell_count.shape[0]):
         s.cell_count[c] = 0
         s.cell_fill[c] = 0
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         c = flat(cell_of(s.x[i], m), m)
         s.particle_cell[i] = c
@@ -42,9 +44,11 @@ def bin_particles(m: ti.template(), s: ti.template()):
     ti.loop_config(serialize=True)
     for c in range(s.cell_count.shape[0]):
         s.cell_start[c + 1] = s.cell_start[c] + s.cell_count[c]
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         c = s.particle_cell[i]
         s.cell_particles[s.cell_start[c] + ti.atomic_add(s.cell_fill[c], 1)] = i
+    ti.loop_config(serialize=m.serial)
     for c in range(s.cell_count.shape[0]):
         for a in range(s.cell_start[c] + 1, s.cell_start[c + 1]):
             j = s.cell_particles[a]
@@ -77,6 +81,7 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int, renumbered: int):
     K = ti.static(s.nbr.shape[2])
     old = 1 - cur
     skin = m.skin[None]
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         p = s.x[i]
         reach = m.radius[i] + skin
@@ -155,6 +160,7 @@ def brute_force_lists(m: ti.template(), s: ti.template(), cur: int):
     """O(N^2) twin of build_lists (for tests): same cutoff, same sorted rows, no history; then
     build_reverse."""
     K = ti.static(s.nbr.shape[2])
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         count = 0
         for j in range(i + 1, s.x.shape[0]):
@@ -175,14 +181,17 @@ def build_reverse(m: ti.template(), s: ti.template(), cur: int):
     its partner's reverse row, s.rpos[k, b]. More than K sets NEIGHBOUR_OVERFLOW and reports the
     count needed."""
     K = ti.static(s.nbr.shape[2])
+    ti.loop_config(serialize=m.serial)
     for i in range(s.rev_n.shape[0]):
         s.rev_n[i] = 0
+    ti.loop_config(serialize=m.serial)
     for k in range(s.x.shape[0]):
         for b in range(s.nbr_n[cur, k]):
             j = s.nbr[cur, k, b]
             e = ti.atomic_add(s.rev_n[j], 1)
             if e < K:
                 s.rev[j, e] = k * K + b
+    ti.loop_config(serialize=m.serial)
     for i in range(s.rev_n.shape[0]):
         count = s.rev_n[i]
         if count > K:

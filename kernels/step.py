@@ -54,8 +54,10 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
          speed_limit: float, move: ti.template()):
     """One time step: forces at the current state, then (with `move`) the move. Without it, only
     the forces and torques (the tangential springs advance as in a step)."""
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _pairs_of(i, m, s, cur, dt)
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
         if ti.static(move):
@@ -65,5 +67,6 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
 @ti.kernel
 def integrate(m: ti.template(), s: ti.template(), dt: float, speed_limit: float):
     """The move of a step, after `forces`."""
+    ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         advance(i, m, s, dt, speed_limit)

@@ -27,6 +27,12 @@ from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
 PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
+# Scenes of fewer particles on one thread (or the machine's choice) run every loop on the calling
+# thread: handing a loop to the thread pool costs about 65 us here, more than such a loop's work
+# (600 particles: 10 900 steps/s serial, 3 600 on a one-thread pool). Larger scenes always use the
+# pool: a serial loop of the step kernel runs ~1.4x slower (measured). With IEEE arithmetic
+# (runtime.py) both compile to the same results, bit for bit (tests/test_determinism.py).
+SERIAL_BELOW = 1500
 MAX_CELLS = 8_000_000  # cap on the cell-list grid
 
 
@@ -63,13 +69,11 @@ class Model:
     [1/(kg m^2)], I = 2/5 m r^2. 0-d: materials pp, pw (k_n [N/m], b_n, k_t [N/m], b_t, mu; b = 2 zeta sqrt(k), law.py);
     wall (walls.WALL_SIZE,) where the walls are [m]; gravity (3,) [m/s^2]; skin [m]; overlap_limit;
     grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
-    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds).
+    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds),
+    serial (every loop on the calling thread)."""
 
-    Every particle loop runs on Taichi's thread pool, even on one thread: one compiled code path
-    for every thread count (with fast math, a loop serialised in the kernel had given other last
-    bits)."""
-
-    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds):
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds,
+                 serial: bool):
         for name in ("radius", "mass", "inv_mass", "inv_inertia"):
             setattr(self, name, _field(fb, fp, (n,)))
         for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("gravity", 3), ("grid_lo", 3),
@@ -78,7 +82,7 @@ class Model:
         for name in ("skin", "overlap_limit", "grid_inv"):
             setattr(self, name, _field(fb, fp))
         self.grid_dims = _field(fb, ti.i32, (3,))
-        self.friction, self.guards, self.walls = friction, guards, walls
+        self.friction, self.guards, self.walls, self.serial = friction, guards, walls, serial
 
 
 @ti.data_oriented
@@ -173,6 +177,7 @@ class Simulator:
         self.dt = scene.time_step()
         self.t_c = scene.collision_time()
         self._generation = runtime.init(self.arch, self.precision, threads or 0)
+        self.serial = self.arch == "cpu" and (threads or 0) <= 1 and scene.n < SERIAL_BELOW
         self.fp = ti.f64 if self.precision == "float64" else ti.f32
         self.friction = scene.friction
         self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
@@ -228,7 +233,7 @@ class Simulator:
     def _allocate(self, slots: int) -> None:
         n = self.scene.n
         fb = ti.FieldsBuilder()
-        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds())
+        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds(), self.serial)
         self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
         self._tree = fb.finalize()
 
