@@ -2,12 +2,13 @@
 are bit-identical at any thread count).
 
 m (Model) and s (State) as in mixerlab/simulator.py. The list row of particle i holds the partners
-of the pairs it owns (each pair is in one row, neighbours.build_lists): s.nbr[cur, i, :s.nbr_n[cur, i]]; s.xi[cur, i, a] is the tangential spring of
-slot a [m], seen from i. Bit a % 32 of s.touch[i, a // 32] is set when slot a touches (at the last
-pass, or may: the neighbour build sets every bit), so an opened contact drops its spring with one
-write, not one per step. First pass (pair_sum): the row owner evaluates each of its pairs, sums
-what acts on itself and writes the force f [N] and n x f [N] (n from j to i) into the partner's
-reverse slot e = s.rpos[i, a]: s.rf[j, e], s.rc[j, e] (zero when apart; each slot has one writer).
+of the pairs it owns (each pair is in one row, neighbours.build_lists):
+s.nbr[cur, i, :s.nbr_n[cur, i]]; s.xi[cur, i, a] is the tangential spring of slot a [m], seen from
+i. Bit a % 32 of s.touch[i, a // 32] is set when slot a touches (at the last pass, or may: the
+neighbour build sets every bit), so an opened contact drops its spring with one write, not one per
+step. First pass (pair_sum): the row owner evaluates each of its pairs, sums what acts on itself
+and writes the force f [N] and n x f [N] (n from j to i) into the partner's reverse slot
+e = s.rpos[i, a]: s.rf[j, e], s.rc[j, e] (zero when apart; each slot has one writer).
 Second pass (reverse_sum): each particle adds its reverse slots in order: the force -f and, as the
 torque on either sphere of a pair is -r n x f, the same n x f.
 """

@@ -118,41 +118,35 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int, renumbered: int):
         s.nbr_n[cur, i] = n
         if ti.static(m.friction):
             if renumbered:
-                _carry_renumbered(i, n, row, s, cur, old)
-            else:
+                oi = s.old_slot[i]
+                for a in range(n):
+                    oj = s.old_slot[row[a]]  # the pair is in one of the two rows, or new
+                    s.xi[cur, i, a] = _row_spring(oi, oj, s, old) - _row_spring(oj, oi, s, old)
+            else:  # a merge along the sorted old row, the partner's row for a pair not found there
                 o = 0
                 n_old = s.nbr_n[old, i]
                 for a in range(n):
                     j = row[a]
                     while o < n_old and s.nbr[old, i, o] < j:
                         o += 1
-                    h = ti.Vector([0.0, 0.0, 0.0])
                     if o < n_old and s.nbr[old, i, o] == j:
-                        h = s.xi[old, i, o]
-                    else:  # a new pair, or one that was in the partner's row
-                        for b in range(s.nbr_n[old, j]):
-                            if s.nbr[old, j, b] == i:
-                                h = -s.xi[old, j, b]
-                    s.xi[cur, i, a] = h
+                        s.xi[cur, i, a] = s.xi[old, i, o]
+                    else:
+                        s.xi[cur, i, a] = -_row_spring(j, i, s, old)
         for w in range(s.touch.shape[1]):
             s.touch[i, w] = -1  # any slot may hold a spring or a force: the next pass sorts them out
         s.x_ref[i] = p
 
 
 @ti.func
-def _carry_renumbered(i, n, row, s: ti.template(), cur, old):
-    """The springs of row i (n partners `row`) from list buffer `old`, numbered before a re-sort."""
-    oi = s.old_slot[i]
-    for a in range(n):
-        oj = s.old_slot[row[a]]
-        h = ti.Vector([0.0, 0.0, 0.0])
-        for b in range(s.nbr_n[old, oi]):
-            if s.nbr[old, oi, b] == oj:
-                h = s.xi[old, oi, b]
-        for b in range(s.nbr_n[old, oj]):
-            if s.nbr[old, oj, b] == oi:
-                h = -s.xi[old, oj, b]
-        s.xi[cur, i, a] = h
+def _row_spring(k, partner, s: ti.template(), old):
+    """The tangential spring [m] of the pair (k, partner) kept in row k of list buffer `old`, seen
+    from k; zero when that row does not hold the pair."""
+    h = ti.Vector([0.0, 0.0, 0.0])
+    for b in range(s.nbr_n[old, k]):
+        if s.nbr[old, k, b] == partner:
+            h = s.xi[old, k, b]
+    return h
 
 
 @ti.kernel

@@ -127,6 +127,54 @@ def test_history_follows_a_pair_that_changes_row():
     np.testing.assert_allclose(finals[0].omega, finals[1].omega, rtol=1e-9, atol=1e-9)
 
 
+def _full_lists(arrays: dict) -> dict:
+    """The saved half lists with each pair written into both rows (the spring negated in the
+    partner's), rows sorted: the format of a state saved with full lists."""
+    nbr, nbr_n, xi = arrays["nbr"], arrays["nbr_n"], arrays["xi"]
+    rows = [[[] for _ in range(nbr.shape[1])] for _ in range(2)]
+    for b in range(2):
+        for i in range(nbr.shape[1]):
+            for a in range(nbr_n[b, i]):
+                j = nbr[b, i, a]
+                rows[b][i].append((j, xi[b, i, a]))
+                rows[b][j].append((i, -xi[b, i, a]))
+    k = max(len(r) for buffer in rows for r in buffer)
+    full = dict(arrays, nbr=np.zeros((2, nbr.shape[1], k), np.int32), nbr_n=np.zeros_like(nbr_n),
+                xi=np.zeros((2, nbr.shape[1], k, 3), xi.dtype))
+    for b in range(2):
+        for i, row in enumerate(rows[b]):
+            row.sort(key=lambda entry: entry[0])
+            full["nbr_n"][b, i] = len(row)
+            for a, (j, h) in enumerate(row):
+                full["nbr"][b, i, a], full["xi"][b, i, a] = j, h
+    return full
+
+
+def test_a_state_saved_with_full_lists_loads_as_half_lists():
+    """A state whose lists hold each pair in both rows loads as half lists with every spring, and
+    goes on as the state it was made from (to float64 rounding: the pairs sit in other rows);
+    half lists whose pairs sit in either particle's row load unchanged."""
+    config = Config(shell=ShellConfig(radius_m=0.01, height_m=0.03), particles=ParticlesConfig(count=600, bed_depth_m=0.008))
+    scene = Scene.from_config(config)
+    scene = scene.replace(rpm=300.0, v=np.random.default_rng(4).normal(0, 0.3, (scene.n, 3)))
+    sim = Simulator(scene, precision="float64")
+    sim.step(300)
+    arrays, meta = sim.save_state()
+    cur = meta["rebuilds"] % 2
+    used = np.arange(arrays["nbr"].shape[2]) < arrays["nbr_n"][cur][:, None]
+    assert (arrays["nbr"][cur] < np.arange(scene.n)[:, None])[used].any()  # some pairs in the higher index's row
+    finals = []
+    for state in (arrays, _full_lists(arrays)):
+        sim = Simulator(scene, precision="float64")
+        sim.load_state(state, meta)
+        sim.step(200)
+        finals.append((sim.frame(), sim.diagnostics()["contacts"]))
+    (a, contacts_a), (b, contacts_b) = finals
+    assert contacts_a == contacts_b > 20
+    np.testing.assert_allclose(b.v, a.v, rtol=0, atol=1e-9 * np.abs(a.v).max())
+    np.testing.assert_allclose(b.omega, a.omega, rtol=0, atol=1e-9 * np.abs(a.omega).max())
+
+
 def test_neighbour_buffer_grows_instead_of_clipping():
     """With 8 slots and a dense cluster, the lists grow to hold every neighbour (each pair sits in
     the row of its lower index, so a row needs up to the larger of a particle's higher and lower
