@@ -86,7 +86,7 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int, renumbered: int):
         p = s.x[i]
         reach = m.radius[i] + skin
         ci = cell_of(p, m)
-        row = ti.Vector([0] * K)
+        row = ti.Vector([0] * (K + 1))  # slot K takes every candidate once the row is full
         count = 0
         for dz, dy, dx in ti.static(HALF_STENCIL):
             cc = ci + ti.Vector([dx, dy, dz])
@@ -98,7 +98,7 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int, renumbered: int):
                     near = (p - s.x[j]).norm_sqr() < cut * cut
                     if ti.static(dz == 0 and dy == 0 and dx == 0):
                         near = near and j > i
-                    row[ti.min(count, K - 1)] = j
+                    row[ti.min(count, K)] = j
                     count += int(near)
         if count > K:
             ti.atomic_or(s.status[st.FLAGS], st.NEIGHBOUR_OVERFLOW)

@@ -190,3 +190,20 @@ def test_neighbour_buffer_grows_instead_of_clipping():
     assert sim.diagnostics()["neighbour_slots"] >= need
     for got, want in zip(sim.neighbour_rows(), reference):
         np.testing.assert_array_equal(got, want)
+
+
+def test_a_row_that_is_exactly_full_keeps_every_neighbour():
+    """Rows of exactly max_neighbours slots: the candidates scanned after the row filled up must
+    not displace its last partner (every pair the O(N^2) search finds is kept)."""
+    rng = np.random.default_rng(0)
+    x, radius = _dense(rng)
+    common = dict(radii=radius, floor=False, gravity=(0, 0, 0), particle_particle=Material(friction=0.0),
+                  domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016), overlap_limit=1.0)
+    probe = Simulator(Scene.from_arrays(x, **common), precision="float64")
+    longest = int(probe.state.nbr_n.to_numpy()[probe._cur].max())
+    assert int(probe.state.rev_n.to_numpy().max()) <= longest  # the reverse rows fit too: no growth
+    sim = Simulator(Scene.from_arrays(x, max_neighbours=longest, **common), precision="float64")
+    assert sim.state.nbr.shape[2] == longest  # the largest row is exactly full
+    reference = _reference_rows(x, radius, sim.scene.skin)
+    for got, want in zip(sim.neighbour_rows(), reference):
+        np.testing.assert_array_equal(got, want)
