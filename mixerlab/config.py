@@ -106,12 +106,14 @@ class NumericsConfig:
     """Time step, precision, backend and neighbour-search settings.
 
     dt_fraction: dt as a fraction of the smallest collision time t_c (at most 1/8).
+    dt_s: dt [s] when > 0, overriding dt_fraction (still at most t_c/8).
     threads: CPU threads (0 = all cores). skin_m: Verlet skin [m]. max_neighbours: slots per
     particle (0 = a packing bound). reorder_every: re-sort particles by cell every this many
     neighbour rebuilds (0 = never).
     """
 
     dt_fraction: float = 0.05
+    dt_s: float = 0.0
     precision: str = "float32"
     arch: str = "cpu"
     threads: int = 0
@@ -286,6 +288,11 @@ def smallest_collision_time(c: "Config") -> float:
                collision_time(pw.stiffness_n_N_m, pw.restitution, m_min))
 
 
+def dt_fraction_of(c: "Config") -> float:
+    """dt / t_c that numerics asks for: dt_s over the smallest pair's t_c when set, else dt_fraction."""
+    return c.numerics.dt_s / smallest_collision_time(c) if c.numerics.dt_s else c.numerics.dt_fraction
+
+
 def _require(ok: bool, key: str, value, allowed: str) -> None:
     if not ok:
         raise ConfigError(f"'{key}' = {value!r}: {allowed}")
@@ -348,6 +355,11 @@ def validate(c: Config) -> None:
         raise ConfigError(f"'numerics.dt_fraction' = {num.dt_fraction!r} asks for dt = {num.dt_fraction * t_c:.4g} s: "
                           f"must be in (0, 1/8] of the collision time t_c = {t_c:.4g} s of the smallest pair, "
                           f"i.e. dt <= {MAX_DT_FRACTION * t_c:.4g} s")
+    if num.dt_s != 0:
+        t_c = smallest_collision_time(c)
+        _require(math.isfinite(num.dt_s) and 0 < num.dt_s <= MAX_DT_FRACTION * t_c, "numerics.dt_s", num.dt_s,
+                 f"must be 0 (use numerics.dt_fraction) or in (0, t_c/8 = {MAX_DT_FRACTION * t_c:.4g} s], "
+                 f"t_c = {t_c:.4g} s being the collision time of the smallest pair")
     _require(num.precision in PRECISIONS, "numerics.precision", num.precision, f"allowed: {', '.join(PRECISIONS)}")
     _require(num.arch in ARCHES, "numerics.arch", num.arch, f"allowed: {', '.join(ARCHES)}")
     _require(num.threads >= 0, "numerics.threads", num.threads, "must be >= 0 (0 = all cores)")

@@ -39,7 +39,7 @@ import numpy as np
 from . import runtime
 from .analysis.labels import annulus_labels, quadrant_labels
 from .analysis.mixing import mixing_state
-from .config import MAX_DT_FRACTION, Config, ConfigError
+from .config import MAX_DT_FRACTION, Config, ConfigError, dt_fraction_of
 from .frame import Frame
 from .scene import Blade, Disc, Scene
 from .simulator import SimulationError, Simulator
@@ -202,7 +202,7 @@ class Controller:
         self.impeller = imp.type if imp.type in IMPELLERS else "blade"
         self.colouring = {"quadrants": "quadrants", "annuli": "annuli"}.get(config.protocol.colouring, "height")
         self.paused = False
-        self.dt_fraction = config.numerics.dt_fraction
+        self.dt_fraction = dt_fraction_of(config)
 
         # loop-thread state
         self.phase = "building"
@@ -527,7 +527,7 @@ class Controller:
         preset_kind = config.impeller.type if config.impeller.type in IMPELLERS else "blade"
         wanted = preset_kind if first else self.impeller
         if first:
-            self.dt_fraction = config.numerics.dt_fraction
+            self.dt_fraction = dt_fraction_of(config)
         self._free()
         self.config = config
         scene = scene.replace(impeller=self._impeller_for(preset_kind, config))

@@ -53,6 +53,7 @@ DESCRIPTIONS = {
     "particles.fill_spacing": "fill lattice pitch in units of diameter_max_m, >= 1.1",
     **{f"material.*.{key}": text for key, text in _MATERIAL.items()},
     "numerics.dt_fraction": f"time step as a fraction of the smallest collision time t_c, in (0, {MAX_DT_FRACTION}]",
+    "numerics.dt_s": "time step [s]; 0 = from numerics.dt_fraction; when set, at most t_c/8",
     "numerics.precision": f"one of {', '.join(PRECISIONS)}",
     "numerics.arch": f"Taichi backend, one of {', '.join(ARCHES)}",
     "numerics.threads": "CPU threads; 0 = all cores",

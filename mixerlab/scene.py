@@ -163,7 +163,7 @@ class Scene:
             impeller=impeller, rpm=imp.rpm, direction=imp.direction,
             particle_particle=Material.from_config(config.material.particle_particle),
             particle_wall=Material.from_config(config.material.particle_wall),
-            gravity=(0.0, 0.0, -config.gravity_m_s2), dt_fraction=num.dt_fraction,
+            gravity=(0.0, 0.0, -config.gravity_m_s2), dt_fraction=num.dt_fraction, dt=num.dt_s or None,
             skin=num.skin_m, max_neighbours=num.max_neighbours, reorder_every=num.reorder_every,
             overlap_limit=config.guards.max_overlap_fraction, speed_limit=config.guards.max_speed_m_s or None,
         )

@@ -30,6 +30,9 @@ BAD_SETTINGS = [
     ("impeller.rpm=nan", "impeller.rpm", "finite"),
     ("impeller.rpm=inf", "impeller.rpm", "finite"),
     ("numerics.dt_fraction=0.2", "numerics.dt_fraction", "collision time t_c"),
+    ("numerics.dt_s=1e-4", "numerics.dt_s", "t_c/8"),
+    ("numerics.dt_s=-1e-6", "numerics.dt_s", "must be 0 (use numerics.dt_fraction)"),
+    ("numerics.dt_s=nan", "numerics.dt_s", "must be 0 (use numerics.dt_fraction)"),
     ("impeller.type=paddle", "impeller.type", "blade, disc, none"),
     ("protocol.colouring=stripes", "protocol.colouring", "quadrants, annuli, layers"),
     ("protocol.settle_s=-1", "protocol.settle_s", ">= 0"),
@@ -91,6 +94,7 @@ def test_paper_presets_are_the_paper(impeller, colouring):
     assert (c.protocol.settle_s, c.protocol.spinup_revolutions, c.protocol.run_s) == (1.0, 2.0, 8.0)
     assert c.protocol.colouring == colouring
     assert c.impeller.disc_radius(c.shell.radius_m) == pytest.approx(0.068)
+    assert c.numerics.dt_s == 9e-6  # the paper's "k = 1000 N/m gives a time step of 9e-6 s"
     assert 120_000 <= Scene.from_config(c).n <= 140_000
 
 
@@ -99,8 +103,10 @@ def test_fast_presets_are_the_paper_with_coarser_stiffer_particles_and_fit_the_b
     fast, paper = _load(f"fast-{case}"), _load(f"paper-{case}")
     # The paper case alone ramps its start and widens the overlap guard: its impulsive start
     # overlapped 13 %; the fast cases started impulsively within the 10 % guard (both measured).
+    # The paper case alone sets dt in seconds, to the paper's 9e-6 s (t_c/15.6); the fast ones run at t_c/20.
+    assert (fast.numerics.dt_s, fast.numerics.dt_fraction) == (0.0, 0.05)
     assert fast.replace(name=paper.name, particles=paper.particles, material=paper.material,
-                        impeller=paper.impeller, output=paper.output, guards=paper.guards,
+                        impeller=paper.impeller, output=paper.output, guards=paper.guards, numerics=paper.numerics,
                         protocol=replace(fast.protocol, spinup_ramp_s=paper.protocol.spinup_ramp_s)) == paper
     fp, pp = fast.particles, paper.particles
     scale = fp.diameter_min_m / pp.diameter_min_m
@@ -131,3 +137,9 @@ def test_presets_doc_is_generated_from_the_config():
     assert doc == presets_doc.generate(), "docs/PRESETS.md is stale: run python -m mixerlab.presets_doc"
     for key, _, _ in presets_doc._rows(Config):
         assert f"`{key}`" in doc
+
+
+def test_dt_s_sets_the_time_step_in_seconds():
+    c = Config.from_toml(SMOKE, ["numerics.dt_s=2e-5"])
+    assert Scene.from_config(c).time_step() == 2e-5
+    assert Scene.from_config(Config.from_toml(SMOKE)).time_step() == pytest.approx(0.05 * Scene.from_config(c).collision_time())
