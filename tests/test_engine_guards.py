@@ -70,13 +70,14 @@ def test_bad_arrays_are_refused():
 
 
 def test_unavailable_arch_is_a_clear_error():
-    pytest.importorskip("taichi")
-    import taichi as ti
-
-    if ti.lang.impl.current_cfg is not None and ti._lib.core.with_cuda():
-        pytest.skip("this machine has CUDA")
-    with pytest.raises(ConfigError, match="'numerics.arch' = 'cuda': not available"):
-        Simulator(_pair(), arch="cuda")
+    """Asking for CUDA where Taichi finds no CUDA device is a one-line ConfigError, not a silent CPU fallback."""
+    try:
+        sim = Simulator(_pair(), arch="cuda")
+    except ConfigError as exc:
+        assert "'numerics.arch' = 'cuda': not available on this machine" in str(exc)
+    else:
+        assert sim.arch == "cuda"
+        pytest.skip("this machine has a CUDA device")
 
 
 def test_frictionless_scene_keeps_no_history():
