@@ -196,6 +196,9 @@ class Config:
             raise ConfigError(f"preset: cannot read '{path}' as UTF-8 TOML: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"preset: '{path}' is not valid TOML: {exc}") from None
+        if not data:
+            raise ConfigError(f"preset: '{path}' sets nothing (an empty preset would run the full default case for "
+                              f"hours); give its settings, or start from a shipped preset: {', '.join(shipped_presets())}")
         data.setdefault("name", path.stem)
         for item in overrides:
             apply_override(data, item)
@@ -266,6 +269,7 @@ COLOURINGS = ("quadrants", "annuli", "layers")
 PRECISIONS = ("float32", "float64")
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
 MAX_DT_FRACTION = 1.0 / 8.0
+PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"  # the shipped presets
 
 
 def damping_ratio(restitution: float) -> float:
@@ -286,6 +290,11 @@ def smallest_collision_time(c: "Config") -> float:
     pp, pw = c.material.particle_particle, c.material.particle_wall
     return min(collision_time(pp.stiffness_n_N_m, pp.restitution, 0.5 * m_min),
                collision_time(pw.stiffness_n_N_m, pw.restitution, m_min))
+
+
+def shipped_presets() -> list[str]:
+    """Names of the presets shipped in presets/ (e.g. smoke)."""
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
 
 
 def dt_fraction_of(c: "Config") -> float:

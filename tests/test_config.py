@@ -55,6 +55,8 @@ def test_bad_setting_is_refused_in_one_line(override, key, allowed):
     ('[impeller]\nrpm = nan\n', "'impeller.rpm' = nan"),
     ('[impeller]\nrpm = -inf\n', "'impeller.rpm' = -inf"),
     ('[shell]\nradius = 0.07\n', "did you mean 'shell.radius_m'?"),
+    ('', "sets nothing"),
+    ('# a comment only\n\n', "shipped preset: accuracy, classroom, fast-blade-annuli"),
 ])
 def test_bad_preset_file_is_refused_in_one_line(tmp_path, text, words):
     path = tmp_path / "bad.toml"
