@@ -9,9 +9,15 @@ from .cli import PRESET_DIR, Subcommand, UsageError, main, resolve_preset
 
 
 def _run_file(text: str) -> Path:
+    """The path of an existing HDF5 file; anything else is a one-line UsageError."""
+    import h5py
+
     path = Path(text)
     if not path.is_file():
         raise UsageError(f"run file '{text}' not found (give the .h5 written by mixerlab run)")
+    if not h5py.is_hdf5(path):
+        hint = "; a .toml preset is run with `mixerlab run`" if path.suffix == ".toml" else ""
+        raise UsageError(f"run file '{text}' is not an HDF5 file (give the .h5 written by mixerlab run{hint})")
     return path
 
 
@@ -28,7 +34,7 @@ def analyze_command(args: argparse.Namespace) -> int:
     out = args.out or run.with_name(run.stem + "-report")
     try:
         summary = analyze(run, out)
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, OSError) as exc:
         raise UsageError(f"run file '{run}': cannot be analysed: {exc}") from None
     print(json.dumps(summary, indent=2, default=float) if args.json else f"wrote {out}/report.md and report.html")
     return 0

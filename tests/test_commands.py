@@ -43,3 +43,19 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
     assert "'nonsense' is not one of" in capsys.readouterr().err
     assert main(["serve", "no-such-preset"]) == 2
     assert "preset: file 'no-such-preset' not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name, content", [("empty.h5", b""), ("text.h5", b"not hdf5\n"), ("hdf5.h5", None),
+                                           ("smoke.toml", b"[shell]\nradius_m = 0.02\n")])
+def test_analyze_refuses_what_is_not_a_run_file_in_one_line(tmp_path, capsys, name, content):
+    import h5py
+
+    path = tmp_path / name
+    if content is None:
+        h5py.File(path, "w").close()  # a valid HDF5 file that is no run file
+    else:
+        path.write_bytes(content)
+    assert main(["analyze", str(path), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"run file '{path}'" in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "rep").exists()
