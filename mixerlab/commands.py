@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from .cli import PRESET_DIR, Subcommand, UsageError, main, resolve_preset
@@ -37,6 +38,8 @@ def analyze_command(args: argparse.Namespace) -> int:
     except (KeyError, ValueError, OSError) as exc:
         raise UsageError(f"run file '{run}': cannot be analysed: {exc}") from None
     print(json.dumps(summary, indent=2, default=float) if args.json else f"wrote {out}/report.md and report.html")
+    if not summary["complete"]:
+        print(f"mixerlab analyze: warning: {run}: {summary['status']}", file=sys.stderr)
     return 0
 
 

@@ -14,16 +14,20 @@ from .report import COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis 
 CLASS_COLOURS = ("#e6b800", "#d62728", "#7f7f7f", "#1f77b4")  # the paper's yellow, red, white, blue
 
 
-def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
+def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path, a: RunAnalysis) -> Path:
     """Label one-panel figure's axes, add the legend and save it."""
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _save(fig, path, [a])
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, analyses: list[RunAnalysis]) -> Path:
+    """Save the figure; one made from an incomplete run says so across its top."""
+    short = [f"{a.name} stopped at {a.revolutions[-1]:.1f} rev" for a in analyses if not a.complete]
+    if short:
+        fig.suptitle("INCOMPLETE RUN: " + "; ".join(short), color="#d62728", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -44,7 +48,7 @@ def cov_figure(a: RunAnalysis, path: Path) -> Path:
         top = ax.secondary_xaxis("top", functions=(lambda t: t * abs(a.rpm) / 60, lambda r: r * 60 / abs(a.rpm)))
         top.set_xlabel("revolutions")
     axes[0].legend(fontsize=8, loc="upper right")
-    return _save(fig, path)
+    return _save(fig, path, [a])
 
 
 def rate_figure(a: RunAnalysis, path: Path) -> Path:
@@ -53,7 +57,7 @@ def rate_figure(a: RunAnalysis, path: Path) -> Path:
     for c, style in zip(COLOURINGS, ("-", "--")):
         ax.plot(a.revolutions, a.series[c].rate_per_revolution, style, label=c)
     ax.axhline(0, color="0.6", lw=0.8)
-    return _finish(fig, ax, "revolutions after recolour", "mixing rate [% mixed / rev]", f"{a.impeller}: mixing rate", path)
+    return _finish(fig, ax, "revolutions after recolour", "mixing rate [% mixed / rev]", f"{a.impeller}: mixing rate", path, a)
 
 
 def centroid_figure(a: RunAnalysis, path: Path) -> Path:
@@ -61,7 +65,7 @@ def centroid_figure(a: RunAnalysis, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for k in range(a.centroid_radius_d.shape[1]):
         ax.plot(a.revolutions, a.centroid_radius_d[:, k], color=CLASS_COLOURS[k], label=f"quadrant {k + 1}")
-    return _finish(fig, ax, "revolutions after recolour", "centroid radius [d]", f"{a.impeller}: quadrant centroids", path)
+    return _finish(fig, ax, "revolutions after recolour", "centroid radius [d]", f"{a.impeller}: quadrant centroids", path, a)
 
 
 def omega_figure(a: RunAnalysis, path: Path) -> Path:
@@ -72,7 +76,7 @@ def omega_figure(a: RunAnalysis, path: Path) -> Path:
     ax.axhline(a.knight_omega, ls="--", color="#d62728", label=r"Knight $\omega_D=\sqrt{7g/9R}$")
     ax.axhline(abs(a.rpm) * 2 * np.pi / 60, ls=":", color="0.4", label="impeller")
     ax.set_xlim(0, 1)
-    return _finish(fig, ax, "r / R", r"$\omega$ [rad/s]", f"{a.impeller}: angular velocity profile", path)
+    return _finish(fig, ax, "r / R", r"$\omega$ [rad/s]", f"{a.impeller}: angular velocity profile", path, a)
 
 
 def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
@@ -93,7 +97,7 @@ def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
     ax.set_ylabel(f"% mixed after {TABLE_1_REVOLUTIONS:.0f} rev")
     ax.set_ylim(0, 110)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return _save(fig, path, analyses)
 
 
 def run_figures(a: RunAnalysis, out: Path) -> dict[str, Path]:

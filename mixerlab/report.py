@@ -24,6 +24,7 @@ from .analysis import (
     mixing_state,
     rate_per_revolution,
 )
+from .config import Config
 from .io import read_run
 from .protocol import COLOUR_CLASSES, RECOLOUR, colour_labels, measure_bed
 
@@ -72,6 +73,26 @@ class RunAnalysis:
     omega_window_s: float
     knight_omega: float
     oscillation: dict[str, tuple[float, float]] = field(default_factory=dict)
+    end_s: float = math.nan           # the run's last frame [s from the start]
+    protocol_end_s: float = math.nan  # where the protocol ends [s from the start]
+    mixer: str = ""                   # the run's own geometry, in words
+
+    @property
+    def complete(self) -> bool:
+        """True when the run reached the end of its protocol."""
+        return self.end_s >= self.protocol_end_s - 1e-3
+
+    @property
+    def status(self) -> str:
+        """'complete', or 'INCOMPLETE (...)' with where the run stopped."""
+        if self.complete:
+            return "complete"
+        return (f"INCOMPLETE: the run stopped at t = {self.end_s:.3f} s of {self.protocol_end_s:.3f} s, "
+                f"{self.revolutions[-1]:.1f} revolutions after the recolour")
+
+    def revolutions_at(self, revolutions: float = TABLE_1_REVOLUTIONS) -> float:
+        """The revolutions after recolour of the frame that index_at picks (fewer when the run is shorter)."""
+        return float(self.revolutions[self.index_at(revolutions)])
 
     def index_at(self, revolutions: float = TABLE_1_REVOLUTIONS) -> int:
         """Frame index (from the recolour) at the given revolutions, or the last one if the run is shorter."""
@@ -88,7 +109,10 @@ class RunAnalysis:
         k13 = self.index_at()
         return {
             "name": self.name, "impeller": self.impeller, "rpm": self.rpm, "shell_radius_m": self.shell_radius_m,
+            "complete": self.complete, "status": self.status, "mixer": self.mixer,
+            "end_s": self.end_s, "protocol_end_s": self.protocol_end_s,
             "revolutions_after_recolour": float(self.revolutions[-1]),
+            "table_1_at_revolutions": self.revolutions_at(),
             "percent_mixed_at_13_rev": {c: self.percent_mixed_at(c) for c in self.series},
             "paper_percent_mixed": {c: PAPER_TABLE_1.get((self.impeller, c)) for c in self.series},
             "final_percent_mixed": {c: float(s.percent_mixed[-1]) for c, s in self.series.items()},
@@ -135,7 +159,34 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
                            revolutions, series, centroid, r_bins, omega, counts, min(omega_window_s, float(t[-1])),
                            knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
     analysis.oscillation = _oscillations(analysis)
+    analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), protocol_end_s(params)
+    analysis.mixer = describe_mixer(params, run.n_particles)
     return analysis
+
+
+def protocol_end_s(parameters: dict) -> float:
+    """Where the protocol of a run file's parameters ends [s from the start]: settle, spin-up, run."""
+    pro = Config.from_dict(parameters).protocol
+    return pro.settle_s + pro.spinup_duration_s(float(parameters["impeller"]["rpm"])) + pro.run_s
+
+
+def describe_mixer(parameters: dict, n_particles: int) -> str:
+    """The run's own mixer and bed in words, from its parameters."""
+    c = Config.from_dict(parameters)
+    R, imp, p = c.shell.radius_m, c.impeller, c.particles
+    mm = lambda v: f"{1e3 * v:.3g} mm"  # noqa: E731
+    if imp.type == "blade":
+        wall = R - imp.blade_tip_radius(R)
+        impeller = (f"a {imp.blade_arms}-arm blade {mm(imp.blade_height_m)} tall and {mm(imp.blade_thickness_m)} thick, "
+                    f"{mm(wall)} from the wall and {mm(imp.blade_floor_clearance_m)} above the floor")
+    elif imp.type == "disc":
+        impeller = f"a disc of radius {mm(imp.disc_radius(R))} on the floor"
+    else:
+        impeller = "no impeller"
+    k = c.material.particle_particle.stiffness_n_N_m
+    return (f"shell {mm(2 * R)} across and {mm(c.shell.height_m)} tall; {impeller}, at {imp.rpm:g} rpm; "
+            f"{n_particles} spheres of {mm(p.diameter_min_m)} to {mm(p.diameter_max_m)} ({p.density_kg_m3:g} kg/m^3), "
+            f"a bed {mm(p.bed_depth_m)} deep; k_n = {k:g} N/m")
 
 
 def _recolour_frame(run) -> int | None:

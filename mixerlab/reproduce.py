@@ -11,25 +11,21 @@ import html
 import json
 from pathlib import Path
 
-from .config import ProtocolConfig
 from .figures import run_figures, table1_figure
 from .io import read_run
-from .report import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, RunAnalysis, analyze_run
+from .report import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis, analyze_run, protocol_end_s
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 IMPELLERS = ("blade", "disc")
 
-ASSUMPTIONS = (
-    "The paper does not give the mixer's dimensions. Assumed: shell 140 mm across and 80 mm tall (at R = 70 mm "
-    "Knight's omega_D = sqrt(7g/9R) equals 100 rpm); a 2-arm blade (one plate across the diameter) 20 mm tall, "
-    "5 mm thick, 2 mm from the wall and sweeping the floor; a disc of radius R - 2 mm on the floor. The fast "
-    "fidelity keeps the shell, impeller and protocol and uses 2.8x coarser particles with k_n scaled like d "
-    "(see the presets' comments).")
+ASSUMPTIONS = ("The paper does not give the mixer's dimensions: each run's mixer below is an assumption of its "
+               "preset (see the presets' comments and docs/PRESETS.md).")
 
 
 def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
     s = a.summary()
-    lines = [f"## {a.name} ({a.impeller}, {a.rpm:g} rpm)", "",
+    lines = [f"## {a.name} ({a.impeller}, {a.rpm:g} rpm)", "", f"Mixer: {a.mixer}.", "",
+             *([] if a.complete else [f"**{a.status}**: every value below is at the end of what was run.", ""]),
              f"{s['revolutions_after_recolour']:.1f} revolutions after the recolour.", "",
              "| measure | quadrants | annuli |", "|---|---|---|"]
     for key, label in (("percent_mixed_at_recolour", "% mixed at the recolour (grid)"),
@@ -56,12 +52,13 @@ def write_report(analyses: list[RunAnalysis], out: Path, title: str) -> tuple[Pa
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# {title}", "", ASSUMPTIONS, ""]
     table = table1_figure(analyses, out / "table1.png")
-    lines += ["## Table 1: % mixed after 13 revolutions", "", "| case | MixerLab | paper |", "|---|---|---|"]
+    lines += [f"## Table 1: % mixed after {TABLE_1_REVOLUTIONS:.0f} revolutions", "",
+              "| case | MixerLab | at revolutions | run | paper |", "|---|---|---|---|---|"]
     for a in analyses:
         for c in COLOURINGS:
             paper = PAPER_TABLE_1.get((a.impeller, c))
-            lines.append(f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | {paper:.0f} % |" if paper is not None
-                         else f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | - |")
+            lines.append(f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | {a.revolutions_at():.1f} | "
+                         f"{'complete' if a.complete else 'INCOMPLETE'} | " + (f"{paper:.0f} % |" if paper is not None else "- |"))
     lines += ["", f"![Table 1]({table.name})", ""]
     for a in analyses:
         lines += _section(a, run_figures(a, out))
@@ -96,13 +93,16 @@ def _html(lines: list[str], out: Path, title: str) -> str:
             body.append(f"<h2>{html.escape(line[3:])}</h2>")
         elif line.startswith("# "):
             body.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("**"):
+            bold, rest = line[2:].split("**", 1)
+            body.append(f"<p class='warning'><strong>{html.escape(bold)}</strong>{html.escape(rest)}</p>")
         elif line.startswith("- "):
             body.append(f"<li>{html.escape(line[2:])}</li>")
         elif line:
             body.append(f"<p>{html.escape(line)}</p>")
     if in_table:
         body.append("</table>")
-    style = "body{font-family:sans-serif;max-width:1100px;margin:auto}td{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}"
+    style = "body{font-family:sans-serif;max-width:1100px;margin:auto}td{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}.warning{color:#b00}"
     return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{style}</style></head><body>{''.join(body)}</body></html>"
 
 
@@ -118,8 +118,4 @@ def run_is_complete(path: Path) -> bool:
     if not path.exists():
         return False
     run = read_run(path)
-    pro = run.parameters["protocol"]
-    rpm = abs(float(run.parameters["impeller"]["rpm"]))
-    spinup_s = ProtocolConfig(**pro).spinup_duration_s(rpm)
-    total = float(pro["settle_s"]) + spinup_s + float(pro["run_s"])
-    return run.n_frames > 0 and run.times[-1] >= total - 1e-3
+    return run.n_frames > 0 and run.times[-1] >= protocol_end_s(run.parameters) - 1e-3

@@ -5,17 +5,18 @@ import math
 import numpy as np
 import pytest
 
-from mixerlab.config import Config, ShellConfig
+from mixerlab.config import Config, ProtocolConfig, ShellConfig
 from mixerlab.frame import Frame
 from mixerlab.io import RunWriter
 from mixerlab.protocol import RECOLOUR, RUN
 from mixerlab.reproduce import analyze
 
 
-def _rigid_run(path, spin=3.0, frames=80, frame_dt=0.05):
-    """A bed turning rigidly at `spin` rad/s and gaining a sine wobble in z at 2.5 Hz."""
+def _rigid_run(path, spin=3.0, frames=80, frame_dt=0.05, protocol=ProtocolConfig()):
+    """A bed turning rigidly at `spin` rad/s and gaining a sine wobble in z at 2.5 Hz, written as a
+    run of `protocol` (the default protocol runs 10.3 s, so 4 s of frames make an incomplete run)."""
     rng = np.random.default_rng(0)
-    config = Config(shell=ShellConfig(radius_m=0.02, height_m=0.05))  # dense enough: ~30 particles per cell
+    config = Config(shell=ShellConfig(radius_m=0.02, height_m=0.05), protocol=protocol)  # ~30 particles per cell
     R = config.shell.radius_m
     n = 6000
     r = R * np.sqrt(rng.uniform(0, 0.95, n))
@@ -52,3 +53,31 @@ def test_rigid_rotation_report(tmp_path):
     page = (tmp_path / "out" / "report.html").read_text()
     assert page.count("data:image/png;base64,") == 5
     assert json.loads((tmp_path / "out" / "summary.json").read_text())[0]["impeller"] == "blade"
+
+
+def _red_pixels_on_top(path):
+    from PIL import Image
+
+    top = np.asarray(Image.open(path).convert("RGB"))[:30].astype(int)
+    return int(((top[..., 0] > 180) & (top[..., 1] < 90) & (top[..., 2] < 90)).sum())
+
+
+def test_an_incomplete_run_is_marked_in_every_output(tmp_path):
+    """A run that stopped short says so, with the revolutions its values are at, in the JSON, the
+    Markdown, the HTML and the figures; the report describes the run's own 40 mm mixer."""
+    _rigid_run(tmp_path / "short.h5")
+    summary = analyze(tmp_path / "short.h5", tmp_path / "short")
+    assert summary["complete"] is False and summary["status"].startswith("INCOMPLETE")
+    assert summary["end_s"] == pytest.approx(3.95) and summary["protocol_end_s"] == pytest.approx(10.2)
+    assert summary["table_1_at_revolutions"] == pytest.approx(3.95 * 100 / 60)
+    md = (tmp_path / "short" / "report.md").read_text()
+    assert "**INCOMPLETE: the run stopped at t = 3.950 s of 10.200 s" in md and "| 6.6 | INCOMPLETE |" in md
+    assert "shell 40 mm across and 50 mm tall" in md and "140 mm" not in md
+    assert "<strong>INCOMPLETE" in (tmp_path / "short" / "report.html").read_text()
+    end = 79 * 0.05
+    _rigid_run(tmp_path / "done.h5", protocol=ProtocolConfig(settle_s=0.0, spinup_revolutions=0.0, run_s=end))
+    done = analyze(tmp_path / "done.h5", tmp_path / "done")
+    assert done["complete"] is True and "INCOMPLETE" not in (tmp_path / "done" / "report.md").read_text()
+    for name in ("default-cov.png", "default-rate.png", "table1.png"):
+        assert _red_pixels_on_top(tmp_path / "short" / name) > 50, name  # the red INCOMPLETE banner
+        assert _red_pixels_on_top(tmp_path / "done" / name) == 0, name
