@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from .budget import check_memory
 from .config import Config, ConfigError
 
 SETTLED_SOLIDS_FRACTION = 0.60
@@ -68,14 +69,17 @@ def _near_blade(xy: np.ndarray, config: Config, margin: float) -> np.ndarray:
 
 
 def fill_shell(config: Config, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Positions [m] (N, 3) and radii [m] (N,) of a loose, non-overlapping fill."""
+    """Positions [m] (N, 3) and radii [m] (N,) of a loose, non-overlapping fill; refused (ConfigError)
+    before anything is allocated when the machine lacks the memory (mixerlab.budget)."""
     p = config.particles
     n = particle_count(config)
+    check_memory(config, n)
     sites = lattice_sites(config)
     if n > len(sites):
+        key, value = ("particles.count", p.count) if p.count > 0 else ("particles.bed_depth_m", p.bed_depth_m)
         raise ConfigError(
-            f"'particles.bed_depth_m' = {p.bed_depth_m:g}: needs {n} particles but the shell holds only "
-            f"{len(sites)} at fill spacing; use a taller shell or a shallower bed")
+            f"'{key}' = {value:g}: needs {n} particles but the shell holds only {len(sites)} at fill spacing; "
+            f"use a taller or wider shell, or fewer particles")
     d = p.diameter_max_m
     x = sites[:n] + rng.uniform(-JITTER * d, JITTER * d, size=(n, 3))
     radius = 0.5 * rng.uniform(p.diameter_min_m, p.diameter_max_m, size=n)

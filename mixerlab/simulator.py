@@ -17,6 +17,7 @@ import numpy as np
 import taichi as ti
 
 from . import runtime
+from .budget import MAX_CELLS, neighbour_slots
 from .config import Config, ConfigError
 from .frame import Frame
 from .kernels import neighbours, walls
@@ -26,31 +27,16 @@ from .kernels.walls import BLADE, DISC, NONE, WALL_SIZE, WallKinds
 from .scene import Blade, Disc, Scene
 from .units import rpm_to_rad_s
 
-PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
 # Scenes of fewer particles on one thread (or the machine's choice) run every loop on the calling
 # thread: handing a loop to the thread pool costs about 65 us here, more than such a loop's work
 # (600 particles: 10 900 steps/s serial, 3 600 on a one-thread pool). Larger scenes always use the
 # pool: a serial loop of the step kernel runs ~1.4x slower (measured). With IEEE arithmetic
 # (runtime.py) both compile to the same results, bit for bit (tests/test_determinism.py).
 SERIAL_BELOW = 1500
-MAX_CELLS = 8_000_000  # cap on the cell-list grid
 
 
 class SimulationError(RuntimeError):
     """The run cannot go on; the message says what tripped, where, when, and what to try."""
-
-
-def neighbour_slots(radius: np.ndarray, skin: float) -> int:
-    """Starting slots per particle row: half the neighbours the largest sphere can have among the
-    smallest ones (a half list holds each pair once, in one of its two rows); rows that need more
-    grow the lists (Simulator._grow).
-
-    Neighbours (radius r_min) of a sphere of radius r_max lie within r_max + 2 r_min + skin of its
-    centre; at most the packing limit of that shell's volume can be filled by them.
-    """
-    r0, r1 = float(radius.min()), float(radius.max())
-    shell = (r1 + 2 * r0 + skin) ** 3 - r1**3
-    return max(8, math.ceil(0.5 * PACKING_LIMIT * shell / r0**3))
 
 
 def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
@@ -194,7 +180,7 @@ class Simulator:
         self._overlap_taken = 0.0
         self._old_slots = None  # after a reorder, until the next build: each slot's number in the lists
         self._grid(scene)
-        self._allocate(scene.max_neighbours or neighbour_slots(scene.radius, scene.skin))
+        self._allocate(scene.max_neighbours or neighbour_slots(float(scene.radius.min()), float(scene.radius.max()), scene.skin))
         self._load_model(scene)
         self._load_state(scene.x, scene.v, scene.omega)
         self._reorder()
