@@ -44,9 +44,12 @@ def analyze_command(args: argparse.Namespace) -> int:
 
 
 def _add_reproduce(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--fidelity", choices=("fast", "paper"), default="fast")
+    p.add_argument("--fidelity", choices=("fast", "mid", "paper"), default="fast")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="folder of the run files (reused when complete)")
     p.add_argument("--out", type=Path, default=None, help="report folder (default reports/FIDELITY)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="passed to each run, e.g. --set numerics.threads=1")
+    p.add_argument("--bed-cache", type=Path, default=None, metavar="DIR", help="passed to each run")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -64,7 +67,9 @@ def reproduce_command(args: argparse.Namespace) -> int:
             resume = ["--resume"] if run.exists() and checkpoint.exists() else []
             if run.exists() and not resume:
                 raise UsageError(f"'{run}' is incomplete and has no checkpoint: remove it or run it with --overwrite")
-            code = main(["run", str(PRESET_DIR / f"{preset}.toml"), "--out", str(run), *resume,
+            passed = [a for item in args.overrides for a in ("--set", item)]
+            passed += ["--bed-cache", str(args.bed_cache)] if args.bed_cache else []
+            code = main(["run", str(PRESET_DIR / f"{preset}.toml"), "--out", str(run), *resume, *passed,
                          *(["--quiet"] if args.quiet else [])])
             if code:
                 return code
