@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from mixerlab import presets_doc
-from mixerlab.config import Config, ConfigError
+from mixerlab.config import Config, ConfigError, smallest_collision_time
 from mixerlab.protocol import Schedule
 from mixerlab.scene import Scene
 
@@ -145,3 +145,22 @@ def test_dt_s_sets_the_time_step_in_seconds():
     c = Config.from_toml(SMOKE, ["numerics.dt_s=2e-5"])
     assert Scene.from_config(c).time_step() == 2e-5
     assert Scene.from_config(Config.from_toml(SMOKE)).time_step() == pytest.approx(0.05 * Scene.from_config(c).collision_time())
+
+
+@pytest.mark.parametrize("case", ["blade-quadrants", "blade-annuli", "disc-quadrants", "disc-annuli"])
+def test_mid_presets_are_the_paper_with_particles_twice_as_large(case):
+    """The mid rung: the paper's shell, impeller, protocol and guards; d x 2, k_n x 2 (overlaps stay the
+    paper's fraction of d), the blade-wall gap x 2 (the same gap in diameters), dt/t_c the paper's."""
+    mid, paper = _load(f"mid-{case}"), _load(f"paper-{case}")
+    assert mid.replace(name=paper.name, particles=paper.particles, material=paper.material, numerics=paper.numerics,
+                       impeller=replace(mid.impeller, blade_wall_clearance_m=paper.impeller.blade_wall_clearance_m)) == paper
+    assert mid.impeller.blade_wall_clearance_m == pytest.approx(2 * paper.impeller.blade_wall_clearance_m)
+    assert replace(mid.particles, diameter_min_m=0, diameter_max_m=0) == replace(paper.particles, diameter_min_m=0, diameter_max_m=0)
+    assert (mid.particles.diameter_min_m, mid.particles.diameter_max_m) == pytest.approx((0.0029, 0.0031))
+    for kind in ("particle_particle", "particle_wall"):
+        m, p = getattr(mid.material, kind), getattr(paper.material, kind)
+        assert m.stiffness_n_N_m == 2 * p.stiffness_n_N_m
+        assert replace(m, stiffness_n_N_m=0) == replace(p, stiffness_n_N_m=0)
+    paper_ratio = paper.numerics.dt_s / smallest_collision_time(paper)
+    assert mid.numerics.dt_fraction == pytest.approx(paper_ratio, rel=1e-5)
+    assert 15_000 <= Scene.from_config(mid).n <= 17_500
