@@ -29,7 +29,8 @@ def test_reproduce_reuses_complete_runs(smoke_run, tmp_path, capsys):
     runs.mkdir()
     for impeller in ("blade", "disc"):
         shutil.copy(smoke_run, runs / f"fast-{impeller}-quadrants.h5")
-    assert main(["reproduce", "--runs", str(runs), "--out", str(tmp_path / "rep"), "--quiet"]) == 0
+    assert main(["reproduce", "--runs", str(runs), "--out", str(tmp_path / "rep"), "--quiet",
+                 "--bed-cache", str(tmp_path / "beds")]) == 0
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "## Table 1" in report and "| blade quadrants |" in report
     assert len(json.loads((tmp_path / "rep" / "summary.json").read_text())) == 2
@@ -59,3 +60,54 @@ def test_analyze_refuses_what_is_not_a_run_file_in_one_line(tmp_path, capsys, na
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"run file '{path}'" in err[0] and "Traceback" not in err[0]
     assert not (tmp_path / "rep").exists()
+
+
+def test_reproduce_reuses_finished_runs_and_resumes_unfinished_ones(tmp_path, monkeypatch, capsys):
+    """reproduce on two smoke-sized cases: a finished blade run is read, not rerun; an interrupted
+    disc run is continued from its checkpoint to the end; one with no checkpoint is refused."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import mixerlab.commands
+    from mixerlab.io import read_run
+    from mixerlab.reproduce import run_is_complete
+
+    presets, runs = tmp_path / "presets", tmp_path / "runs"
+    presets.mkdir()
+    runs.mkdir()
+    smoke = (Path(mixerlab.commands.PRESET_DIR) / "smoke.toml").read_text()
+    for impeller in ("blade", "disc"):
+        text = smoke.replace('name = "smoke"', f'name = "fast-{impeller}-quadrants"')
+        (presets / f"fast-{impeller}-quadrants.toml").write_text(text.replace('type = "blade"', f'type = "{impeller}"'))
+    monkeypatch.setattr(mixerlab.commands, "PRESET_DIR", presets)
+    blade, disc = runs / "fast-blade-quadrants.h5", runs / "fast-disc-quadrants.h5"
+    assert main(["run", str(presets / "fast-blade-quadrants.toml"), "--out", str(blade), "--quiet", "--no-bed-cache"]) == 0
+    finished = blade.stat().st_mtime_ns
+    proc = subprocess.Popen([sys.executable, "-m", "mixerlab.cli", "run", str(presets / "fast-disc-quadrants.toml"),
+                             "--out", str(disc), "--quiet", "--no-bed-cache"],
+                            env=dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false"))
+    deadline = time.monotonic() + 120
+    while not (disc.with_suffix(".ckpt.h5").exists() and read_run(disc).n_frames >= 4):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130 and not run_is_complete(disc)
+    stopped_at = read_run(disc).n_frames
+
+    hidden = runs / "hidden"
+    hidden.mkdir()
+    os.rename(disc.with_suffix(".ckpt.h5"), hidden / "ckpt.h5")  # first without its checkpoint: refused
+    assert main(["reproduce", "--runs", str(runs), "--out", str(tmp_path / "rep"), "--quiet",
+                 "--bed-cache", str(tmp_path / "beds")]) == 2
+    assert "is incomplete and has no checkpoint" in capsys.readouterr().err
+    os.rename(hidden / "ckpt.h5", disc.with_suffix(".ckpt.h5"))
+    assert main(["reproduce", "--runs", str(runs), "--out", str(tmp_path / "rep"), "--quiet",
+                 "--bed-cache", str(tmp_path / "beds")]) == 0
+    assert blade.stat().st_mtime_ns == finished  # reused as it was
+    assert run_is_complete(disc) and read_run(disc).n_frames > stopped_at
+    summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert [s["impeller"] for s in summary] == ["blade", "disc"] and all(s["complete"] for s in summary)
