@@ -9,6 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .io import read_run  # noqa: E402
 from .report import COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis  # noqa: E402
 
 CLASS_COLOURS = ("#e6b800", "#d62728", "#7f7f7f", "#1f77b4")  # the paper's yellow, red, white, blue
@@ -100,6 +101,42 @@ def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
     return _save(fig, path, analyses)
 
 
+def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0, 13.0)) -> Path:
+    """Figures 2 and 5: the first quadrant alone, seen from above and from the side, at a few
+    revolutions after the recolour, each particle coloured by its height at the recolour (blue at the
+    floor, red at the surface), so the quadrant's lateral and vertical dispersion shows."""
+    run = read_run(a.path)
+    mine = a.quadrant_labels == 0
+    k0 = a.recolour_frame
+    height_mm = 1e3 * run.positions[k0][mine, 2]
+    shown = sorted({a.index_at(r) for r in revolutions})
+    R_mm = 1e3 * a.shell_radius_m
+    fig, axes = plt.subplots(2, len(shown), figsize=(2.6 * len(shown) + 1.2, 5.6), squeeze=False,
+                             gridspec_kw={"height_ratios": (1.0, 0.55)})
+    for col, k in enumerate(shown):
+        x = 1e3 * run.positions[k0 + k][mine]
+        top, side = axes[0, col], axes[1, col]
+        dots = top.scatter(x[:, 0], x[:, 1], c=height_mm, cmap="jet", s=1.5, lw=0)
+        top.add_patch(plt.Circle((0, 0), R_mm, fill=False, color="0.3", lw=0.8))
+        if a.impeller == "blade":
+            angle = float(run.impeller_angle[k0 + k])
+            top.plot([-R_mm * np.cos(angle), R_mm * np.cos(angle)], [-R_mm * np.sin(angle), R_mm * np.sin(angle)],
+                     color="k", lw=2)
+        top.set(xlim=(-R_mm, R_mm), ylim=(-R_mm, R_mm), aspect="equal", title=f"{a.revolutions[k]:.1f} rev",
+                xticks=[], yticks=[])
+        side.scatter(x[:, 0], x[:, 2], c=height_mm, cmap="jet", s=1.5, lw=0)
+        side.set(xlim=(-R_mm, R_mm), ylim=(0, max(1.5 * float(height_mm.max()), 1.0)), xlabel="x [mm]")
+        side.set_ylabel("z [mm]" if col == 0 else "")
+    fig.colorbar(dots, ax=axes[:, -1].tolist(), label="height at the recolour [mm]", shrink=0.8)
+    title = f"{a.impeller}: the first quadrant, from above and from the side"
+    if not a.complete:
+        title += f" (INCOMPLETE RUN: stopped at {a.revolutions[-1]:.1f} rev)"
+    fig.suptitle(title, color="k" if a.complete else "#d62728", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def run_figures(a: RunAnalysis, out: Path) -> dict[str, Path]:
     """All per-run figures into out/, named <run>-<figure>.png."""
     out.mkdir(parents=True, exist_ok=True)
@@ -107,4 +144,5 @@ def run_figures(a: RunAnalysis, out: Path) -> dict[str, Path]:
     return {"Figure 7 (CoV)": cov_figure(a, out / f"{stem}-cov.png"),
             "Figure 8 (mixing rate)": rate_figure(a, out / f"{stem}-rate.png"),
             "Figure 9 (centroids)": centroid_figure(a, out / f"{stem}-centroids.png"),
-            "Figure 4 (omega(r))": omega_figure(a, out / f"{stem}-omega.png")}
+            "Figure 4 (omega(r))": omega_figure(a, out / f"{stem}-omega.png"),
+            "Figures 2 and 5 (one quadrant by height)": snapshot_figure(a, out / f"{stem}-snapshots.png")}

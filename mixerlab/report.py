@@ -76,6 +76,9 @@ class RunAnalysis:
     end_s: float = math.nan           # the run's last frame [s from the start]
     protocol_end_s: float = math.nan  # where the protocol ends [s from the start]
     mixer: str = ""                   # the run's own geometry, in words
+    path: str = ""                    # the run file
+    recolour_frame: int = 0           # its frame index of the recolour
+    quadrant_labels: np.ndarray | None = None  # (N,) each particle's quadrant, 0..3, set at the recolour
 
     @property
     def complete(self) -> bool:
@@ -161,6 +164,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.oscillation = _oscillations(analysis)
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), protocol_end_s(params)
     analysis.mixer = describe_mixer(params, run.n_particles)
+    analysis.path, analysis.recolour_frame, analysis.quadrant_labels = str(path), start, labels["quadrants"]
     return analysis
 
 

@@ -48,10 +48,10 @@ def test_rigid_rotation_report(tmp_path):
     assert abs(summary["percent_from_start_at_13_rev"]["annuli"]) < 8.0
     assert summary["percent_mixed_at_recolour"]["annuli"] < 40.0
     for name in ("report.md", "report.html", "summary.json", "table1.png", "default-cov.png",
-                 "default-rate.png", "default-centroids.png", "default-omega.png"):
+                 "default-rate.png", "default-centroids.png", "default-omega.png", "default-snapshots.png"):
         assert (tmp_path / "out" / name).stat().st_size > 500, name
     page = (tmp_path / "out" / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == 5
+    assert page.count("data:image/png;base64,") == 6
     assert json.loads((tmp_path / "out" / "summary.json").read_text())[0]["impeller"] == "blade"
 
 
