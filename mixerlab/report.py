@@ -19,6 +19,7 @@ from .analysis import (
     as_impeller_multiple,
     centroid_radius_in_diameters,
     dominant_frequency,
+    exponential_mixing_constant,
     knight_omega,
     mixing_rate,
     mixing_state,
@@ -26,7 +27,7 @@ from .analysis import (
 )
 from .config import Config
 from .io import read_run
-from .protocol import COLOUR_CLASSES, RECOLOUR, colour_labels, measure_bed
+from .protocol import COLOUR_CLASSES, RECOLOUR, SETTLE, colour_labels, measure_bed
 
 COLOURINGS = ("quadrants", "annuli")
 PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
@@ -79,6 +80,7 @@ class RunAnalysis:
     path: str = ""                    # the run file
     recolour_frame: int = 0           # its frame index of the recolour
     quadrant_labels: np.ndarray | None = None  # (N,) each particle's quadrant, 0..3, set at the recolour
+    settled_bed: tuple[float, float] = (math.nan, math.nan)  # depth [m], solids fraction at the end of settling
 
     @property
     def complete(self) -> bool:
@@ -126,6 +128,9 @@ class RunAnalysis:
             "omega_core_over_impeller": float(np.mean(core)) / spin if len(core) and spin else math.nan,
             "knight_omega_rad_s": self.knight_omega,
             "impeller_omega_rad_s": spin,
+            "settled_bed_depth_m": self.settled_bed[0], "settled_solids_fraction": self.settled_bed[1],
+            "mixing_constant_per_rev": {c: exponential_mixing_constant(self.revolutions, s.cov, s.cov_r)[0]
+                                        for c, s in self.series.items()},
             "oscillation": {k: {"hz": f, "amplitude": a, "impeller_multiple": as_impeller_multiple(f, self.rpm)}
                             for k, (f, a) in self.oscillation.items()},
         }
@@ -165,6 +170,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), protocol_end_s(params)
     analysis.mixer = describe_mixer(params, run.n_particles)
     analysis.path, analysis.recolour_frame, analysis.quadrant_labels = str(path), start, labels["quadrants"]
+    analysis.settled_bed = _settled_bed(run)
     return analysis
 
 
@@ -191,6 +197,16 @@ def describe_mixer(parameters: dict, n_particles: int) -> str:
     return (f"shell {mm(2 * R)} across and {mm(c.shell.height_m)} tall; {impeller}, at {imp.rpm:g} rpm; "
             f"{n_particles} spheres of {mm(p.diameter_min_m)} to {mm(p.diameter_max_m)} ({p.density_kg_m3:g} kg/m^3), "
             f"a bed {mm(p.bed_depth_m)} deep; k_n = {k:g} N/m")
+
+
+def _settled_bed(run) -> tuple[float, float]:
+    """Bed depth [m] and solids fraction of the last frame of the settle stage (NaN without one)."""
+    stage = np.asarray(run.observables.get("stage", []))
+    settled = np.flatnonzero(stage == SETTLE)
+    if not len(settled) or "bed_depth_m" not in run.observables:
+        return math.nan, math.nan
+    k = int(settled[-1])
+    return float(run.observables["bed_depth_m"][k]), float(run.observables["solids_fraction"][k])
 
 
 def _recolour_frame(run) -> int | None:

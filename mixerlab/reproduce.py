@@ -35,7 +35,11 @@ def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
                        ("paper_percent_mixed", "paper, Table 1")):
         row = [f"{s[key][c]:.3g}" if s[key].get(c) is not None else "-" for c in COLOURINGS]
         lines.append(f"| {label} | " + " | ".join(row) + " |")
-    lines += ["", f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
+    lines += ["", f"- settled bed: {1e3 * s['settled_bed_depth_m']:.1f} mm deep, solids fraction "
+              f"{s['settled_solids_fraction']:.3f}",
+              "- mixing constant k of CoV = CoV_r + (CoV_0 - CoV_r) exp(-k n): " + ", ".join(
+                  f"{c} {k:.3g} / rev" for c, k in s["mixing_constant_per_rev"].items()),
+              f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
               f"{s['omega_core_over_impeller']:.2f} of the impeller's {s['impeller_omega_rad_s']:.2f} rad/s; "
               f"Knight's omega_D = {s['knight_omega_rad_s']:.2f} rad/s"]
     for name, osc in s["oscillation"].items():

@@ -163,3 +163,19 @@ def test_mixing_rate_of_exponential_approach():
 def test_rate_per_revolution():
     # at 100 rpm one revolution takes 0.6 s
     assert rate_per_revolution(10.0, 100.0) == pytest.approx(6.0, rel=1e-15)
+
+
+def test_exponential_mixing_constant_recovers_a_known_decay():
+    """A CoV decaying at k = 0.35 / rev onto a noisy random limit, with 1 % noise: k within 3 %."""
+    from mixerlab.analysis import exponential_mixing_constant
+
+    rng = np.random.default_rng(3)
+    n = np.linspace(0, 13, 261)
+    cov_r = 0.3 + 0.01 * rng.normal(size=n.size)
+    cov = 0.3 + 1.4 * np.exp(-0.35 * n) + 0.017 * rng.normal(size=n.size)
+    cov[0] = 1.7
+    k, rms = exponential_mixing_constant(n, cov, cov_r)
+    assert k == pytest.approx(0.35, rel=0.03)
+    assert 0.01 < rms < 0.03  # the noise put in
+    fast, _ = exponential_mixing_constant(n, 0.3 + 1.4 * np.exp(-40 * n), np.full(n.size, 0.3))
+    assert fast > 10  # mixed within the first frame: a large k, not a grid edge at the slow end

@@ -12,6 +12,7 @@ from .kinematics import (
 from .labels import annulus_labels, layer_labels, quadrant_labels
 from .mixing import (
     MixingState,
+    exponential_mixing_constant,
     mixing_rate,
     mixing_state,
     random_cov_estimate,
@@ -29,6 +30,7 @@ __all__ = [
     "centroid_radius_in_diameters",
     "centroids",
     "dominant_frequency",
+    "exponential_mixing_constant",
     "knight_omega",
     "layer_labels",
     "mixing_rate",

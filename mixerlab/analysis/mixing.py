@@ -165,3 +165,27 @@ def mixing_rate(t: np.ndarray, percent_mixed: np.ndarray, window: float) -> np.n
 def rate_per_revolution(rate: np.ndarray, rpm: float) -> np.ndarray:
     """Convert a rate per second into a rate per impeller revolution at rpm [rev/min]."""
     return np.asarray(rate) * 60.0 / rpm
+
+
+def exponential_mixing_constant(n: np.ndarray, cov: np.ndarray, cov_r: np.ndarray) -> tuple[float, float]:
+    """Mixing constant k [1/rev] of CoV(n) = CoV_r(n) + (CoV(0) - CoV_r(0)) exp(-k n) fitted by least
+    squares to a CoV curve against revolutions n, and the fit's RMS residual [CoV units].
+
+    One parameter: the curve starts at its own first value and decays to its random limit. k is
+    found on a log grid from 1e-3 to 1e2 per revolution, then refined by golden-section search.
+    """
+    n, cov, cov_r = (np.asarray(a, dtype=float) for a in (n, cov, cov_r))
+    amplitude = cov[0] - cov_r[0]
+
+    def residual(log_k: float) -> float:
+        return float(np.mean((cov_r + amplitude * np.exp(-np.exp(log_k) * n) - cov) ** 2))
+
+    grid = np.linspace(np.log(1e-3), np.log(1e2), 400)
+    i = int(np.argmin([residual(g) for g in grid]))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    golden = (np.sqrt(5) - 1) / 2
+    for _ in range(60):
+        a, b = hi - golden * (hi - lo), lo + golden * (hi - lo)
+        lo, hi = (lo, b) if residual(a) < residual(b) else (a, hi)
+    log_k = 0.5 * (lo + hi)
+    return float(np.exp(log_k)), float(np.sqrt(residual(log_k)))
