@@ -83,7 +83,8 @@ class ParticlesConfig:
 class MaterialConfig:
     """Linear spring-dashpot with a Coulomb-limited tangential spring.
 
-    stiffness_t_ratio = k_t / k_n (2/7 by default); damping_t_ratio = zeta_t / zeta_n.
+    stiffness_t_ratio = k_t / k_n (2/7 by default); damping_t_ratio = zeta_t / zeta_n; damping: how
+    zeta_n follows from restitution ("dashpot" or "clamped", see damping_ratio).
     """
 
     stiffness_n_N_m: float = 1000.0
@@ -91,6 +92,7 @@ class MaterialConfig:
     friction: float = 0.4
     stiffness_t_ratio: float = 2.0 / 7.0
     damping_t_ratio: float = 1.0
+    damping: str = "dashpot"
 
 
 @dataclass(frozen=True)
@@ -269,17 +271,43 @@ COLOURINGS = ("quadrants", "annuli", "layers")
 PRECISIONS = ("float32", "float64")
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
 MAX_DT_FRACTION = 1.0 / 8.0
+DAMPINGS = ("dashpot", "clamped")
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"  # the shipped presets
 
 
-def damping_ratio(restitution: float) -> float:
-    """Normal damping ratio zeta = -ln e / sqrt(pi^2 + ln^2 e) of a linear spring-dashpot."""
+def damping_ratio(restitution: float, damping: str = "dashpot") -> float:
+    """Normal damping ratio zeta of a linear spring-dashpot that rebounds with restitution e.
+
+    "dashpot": zeta = -ln e / sqrt(pi^2 + ln^2 e), exact for a dashpot that may pull near the end of
+    the contact. MixerLab's force max(k delta - c v_n, 0) never pulls, so the contact ends early and
+    rebounds faster than e; "clamped" gives the zeta at which that clamped law rebounds with e
+    exactly (clamped_restitution inverted by bisection; Schwager & Poeschel 2007)."""
+    if restitution >= 1.0:
+        return 0.0
+    if damping == "clamped":
+        lo, hi = 0.0, 1.0 - 1e-12
+        for _ in range(100):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if clamped_restitution(mid) > restitution else (lo, mid)
+        return 0.5 * (lo + hi)
     ln_e = math.log(restitution)
     return -ln_e / math.sqrt(math.pi**2 + ln_e**2)
 
 
+def clamped_restitution(zeta: float) -> float:
+    """Restitution of the linear spring-dashpot of damping ratio zeta < 1 whose force is clamped at zero.
+
+    In units of the undamped frequency the overlap is x = exp(-zeta t) sin(w t) / w (w = sqrt(1 -
+    zeta^2), unit approach speed); the force x + 2 zeta x' first vanishes at w t* = pi - atan2(2 zeta w,
+    1 - 2 zeta^2), and the sphere leaves with the speed it has then, -x'(t*)."""
+    w = math.sqrt(1.0 - zeta * zeta)
+    t = (math.pi - math.atan2(2.0 * zeta * w, 1.0 - 2.0 * zeta * zeta)) / w
+    return -math.exp(-zeta * t) * (math.cos(w * t) - zeta * math.sin(w * t) / w)
+
+
 def collision_time(k_n: float, restitution: float, m_eff: float) -> float:
-    """Duration t_c = pi / sqrt(k/m - (c/2m)^2) [s] of a normal impact, c = 2 zeta sqrt(m k)."""
+    """Duration t_c = pi / sqrt(k/m - (c/2m)^2) [s] of a normal impact, c = 2 zeta sqrt(m k) with the
+    "dashpot" zeta (the time-step scale, whichever damping is chosen)."""
     c = 2.0 * damping_ratio(restitution) * math.sqrt(m_eff * k_n)
     return math.pi / math.sqrt(k_n / m_eff - (c / (2.0 * m_eff)) ** 2)
 
@@ -359,6 +387,10 @@ def validate(c: Config) -> None:
         _positive(m, prefix, "stiffness_n_N_m", "stiffness_t_ratio")
         _non_negative(m, prefix, "friction", "damping_t_ratio")
         _require(0 < m.restitution <= 1, prefix + "restitution", m.restitution, "must be in (0, 1]")
+        _require(m.damping in DAMPINGS, prefix + "damping", m.damping, f"allowed: {', '.join(DAMPINGS)}")
+        _require(m.damping != "clamped" or m.restitution > math.exp(-2.0), prefix + "restitution", m.restitution,
+                 f"must be > exp(-2) = {math.exp(-2.0):.4f} with damping = \"clamped\" (the least an underdamped "
+                 f"non-pulling contact gives)")
     if not 0 < num.dt_fraction <= MAX_DT_FRACTION:
         t_c = smallest_collision_time(c)
         raise ConfigError(f"'numerics.dt_fraction' = {num.dt_fraction!r} asks for dt = {num.dt_fraction * t_c:.4g} s: "

@@ -27,6 +27,8 @@ _MATERIAL = {
     "friction": "Coulomb friction coefficient mu (0 = frictionless)",
     "stiffness_t_ratio": "tangential spring stiffness over normal, k_t / k_n",
     "damping_t_ratio": "tangential damping ratio over normal, zeta_t / zeta_n",
+    "damping": "how zeta_n follows from e: dashpot (the linear law's formula, rebounds slightly above e since "
+               "the force never pulls) or clamped (solved so the non-pulling law rebounds with e exactly)",
 }
 DESCRIPTIONS = {
     "name": "run name, used for the default run file runs/<name>.h5; default: the preset file's stem",

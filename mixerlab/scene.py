@@ -18,7 +18,8 @@ from .config import MAX_DT_FRACTION, Config, ConfigError, MaterialConfig, collis
 class Material:
     """Contact law of one pair kind.
 
-    k_n [N/m]; restitution e in (0, 1]; friction mu; k_t_ratio = k_t/k_n; damping_t_ratio = zeta_t/zeta_n.
+    k_n [N/m]; restitution e in (0, 1]; friction mu; k_t_ratio = k_t/k_n; damping_t_ratio = zeta_t/zeta_n;
+    damping: "dashpot" or "clamped", how zeta_n follows from e (config.damping_ratio).
     """
 
     k_n: float = 1000.0
@@ -26,15 +27,16 @@ class Material:
     friction: float = 0.4
     k_t_ratio: float = 2.0 / 7.0
     damping_t_ratio: float = 1.0
+    damping: str = "dashpot"
 
     @classmethod
     def from_config(cls, m: MaterialConfig) -> "Material":
-        return cls(m.stiffness_n_N_m, m.restitution, m.friction, m.stiffness_t_ratio, m.damping_t_ratio)
+        return cls(m.stiffness_n_N_m, m.restitution, m.friction, m.stiffness_t_ratio, m.damping_t_ratio, m.damping)
 
     @property
     def zeta(self) -> float:
-        """Normal damping ratio zeta = -ln e / sqrt(pi^2 + ln^2 e)."""
-        return damping_ratio(self.restitution)
+        """Normal damping ratio zeta_n of restitution e under this damping convention."""
+        return damping_ratio(self.restitution, self.damping)
 
     def collision_time(self, m_eff: float) -> float:
         """Duration t_c [s] of a normal impact with effective mass m_eff [kg]."""

@@ -31,6 +31,7 @@ BAD_SETTINGS = [
     ("impeller.rpm=inf", "impeller.rpm", "finite"),
     ("numerics.dt_fraction=0.2", "numerics.dt_fraction", "collision time t_c"),
     ("numerics.dt_s=1e-4", "numerics.dt_s", "t_c/8"),
+    ("material.particle_particle.damping=viscous", "material.particle_particle.damping", "allowed: dashpot, clamped"),
     ("numerics.dt_s=-1e-6", "numerics.dt_s", "must be 0 (use numerics.dt_fraction)"),
     ("numerics.dt_s=nan", "numerics.dt_s", "must be 0 (use numerics.dt_fraction)"),
     ("impeller.type=paddle", "impeller.type", "blade, disc, none"),
@@ -164,3 +165,8 @@ def test_mid_presets_are_the_paper_with_particles_twice_as_large(case):
     paper_ratio = paper.numerics.dt_s / smallest_collision_time(paper)
     assert mid.numerics.dt_fraction == pytest.approx(paper_ratio, rel=1e-5)
     assert 15_000 <= Scene.from_config(mid).n <= 17_500
+
+
+def test_clamped_damping_refuses_a_restitution_it_cannot_reach():
+    with pytest.raises(ConfigError, match=r"'material.particle_wall.restitution' = 0.1: must be > exp\(-2\)"):
+        Config.from_toml(SMOKE, ["material.particle_wall.damping=clamped", "material.particle_wall.restitution=0.1"])

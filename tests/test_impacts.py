@@ -120,3 +120,17 @@ def test_incline_slides():
     a, vx, spin, theta, g = _incline(60.0, 0.4)
     assert a == pytest.approx(g * (math.sin(theta) - 0.4 * math.cos(theta)), rel=0.02)
     assert vx[-1] > 1.2 * spin[-1]
+
+
+@pytest.mark.parametrize("damping, want, rel", [("clamped", 0.9, 5e-4), ("dashpot", 0.902026, 5e-4)])
+def test_measured_restitution_of_the_damping_conventions(damping, want, rel):
+    """Head-on at a converged dt (9e-8 s, float64): "clamped" rebounds with the asked e = 0.9 to
+    0.05 %; "dashpot" with the clamped law's analytic 0.90203 (the force never pulls)."""
+    r = 0.00075
+    material = Material(restitution=0.9, friction=0.0, damping=damping)
+    scene = Scene.from_arrays([[0, 0, 0], [2 * r + 1e-7, 0, 0]], [[0.5, 0, 0], [-0.5, 0, 0]], radii=r, floor=False,
+                              gravity=(0, 0, 0), particle_particle=material, dt=9e-8)
+    sim = Simulator(scene, precision="float64")
+    sim.step(int(1.2 * sim.t_c / sim.dt) + 10)
+    v = sim.frame().v
+    assert (v[1, 0] - v[0, 0]) / 1.0 == pytest.approx(want, rel=rel)
