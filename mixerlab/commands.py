@@ -26,6 +26,18 @@ def _add_analyze(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="run file (.h5) written by mixerlab run")
     p.add_argument("--out", type=Path, default=None, help="folder for the figures and report (default RUN-report/)")
     p.add_argument("--json", action="store_true", help="print the summary numbers as JSON")
+    _add_grid(p)
+
+
+def _add_grid(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cell-diameters", type=float, default=3.5, metavar="D",
+                   help="CoV grid cell size in mean particle diameters (default 3.5; the paper does not give its own)")
+
+
+def _cell_diameters(args: argparse.Namespace) -> float:
+    if not args.cell_diameters > 0:
+        raise UsageError(f"--cell-diameters = {args.cell_diameters}: must be a number > 0 (mean particle diameters)")
+    return args.cell_diameters
 
 
 def analyze_command(args: argparse.Namespace) -> int:
@@ -34,7 +46,7 @@ def analyze_command(args: argparse.Namespace) -> int:
     run = _run_file(args.run)
     out = args.out or run.with_name(run.stem + "-report")
     try:
-        summary = analyze(run, out)
+        summary = analyze(run, out, _cell_diameters(args))
     except (KeyError, ValueError, OSError) as exc:
         raise UsageError(f"run file '{run}': cannot be analysed: {exc}") from None
     print(json.dumps(summary, indent=2, default=float) if args.json else f"wrote {out}/report.md and report.html")
@@ -50,6 +62,7 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="passed to each run, e.g. --set numerics.threads=1")
     p.add_argument("--bed-cache", type=Path, default=None, metavar="DIR", help="passed to each run")
+    _add_grid(p)
     p.add_argument("--quiet", action="store_true")
 
 
@@ -58,6 +71,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
     from .reproduce import IMPELLERS, run_is_complete, write_report
     from .report import analyze_run
 
+    cell = _cell_diameters(args)
     analyses = []
     for impeller in IMPELLERS:
         preset = f"{args.fidelity}-{impeller}-quadrants"
@@ -73,7 +87,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
                          *(["--quiet"] if args.quiet else [])])
             if code:
                 return code
-        analyses.append(analyze_run(run))
+        analyses.append(analyze_run(run, cell))
     out = args.out or Path("reports") / args.fidelity
     write_report(analyses, out, f"Sinnott & Cleary (2003) reproduced by MixerLab ({args.fidelity} fidelity)")
     print(f"wrote {out}/report.md, report.html and summary.json")

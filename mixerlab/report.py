@@ -81,6 +81,7 @@ class RunAnalysis:
     recolour_frame: int = 0           # its frame index of the recolour
     quadrant_labels: np.ndarray | None = None  # (N,) each particle's quadrant, 0..3, set at the recolour
     settled_bed: tuple[float, float] = (math.nan, math.nan)  # depth [m], solids fraction at the end of settling
+    cell_diameters: float = 3.5       # the CoV grid's cell size in mean particle diameters
 
     @property
     def complete(self) -> bool:
@@ -115,6 +116,7 @@ class RunAnalysis:
         return {
             "name": self.name, "impeller": self.impeller, "rpm": self.rpm, "shell_radius_m": self.shell_radius_m,
             "complete": self.complete, "status": self.status, "mixer": self.mixer,
+            "cell_diameters": self.cell_diameters,
             "end_s": self.end_s, "protocol_end_s": self.protocol_end_s,
             "revolutions_after_recolour": float(self.revolutions[-1]),
             "table_1_at_revolutions": self.revolutions_at(),
@@ -171,6 +173,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.mixer = describe_mixer(params, run.n_particles)
     analysis.path, analysis.recolour_frame, analysis.quadrant_labels = str(path), start, labels["quadrants"]
     analysis.settled_bed = _settled_bed(run)
+    analysis.cell_diameters = cell_diameters
     return analysis
 
 

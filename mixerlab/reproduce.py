@@ -25,6 +25,8 @@ ASSUMPTIONS = ("The paper does not give the mixer's dimensions: each run's mixer
 def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
     s = a.summary()
     lines = [f"## {a.name} ({a.impeller}, {a.rpm:g} rpm)", "", f"Mixer: {a.mixer}.", "",
+             f"CoV grid: cubic cells of {a.cell_diameters:g} mean particle diameters "
+             f"({1e3 * a.cell_diameters * a.diameter_m:.3g} mm).", "",
              *([] if a.complete else [f"**{a.status}**: every value below is at the end of what was run.", ""]),
              f"{s['revolutions_after_recolour']:.1f} revolutions after the recolour.", "",
              "| measure | quadrants | annuli |", "|---|---|---|"]
@@ -110,9 +112,10 @@ def _html(lines: list[str], out: Path, title: str) -> str:
     return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{style}</style></head><body>{''.join(body)}</body></html>"
 
 
-def analyze(run_path: Path, out: Path) -> dict:
-    """`mixerlab analyze`: figures and report of one run file; returns its summary."""
-    analysis = analyze_run(run_path)
+def analyze(run_path: Path, out: Path, cell_diameters: float = 3.5) -> dict:
+    """`mixerlab analyze`: figures and report of one run file (CoV grid cells of cell_diameters mean
+    particle diameters); returns its summary."""
+    analysis = analyze_run(run_path, cell_diameters)
     write_report([analysis], out, f"MixerLab analysis of {run_path.name}")
     return analysis.summary()
 

@@ -111,3 +111,16 @@ def test_reproduce_reuses_finished_runs_and_resumes_unfinished_ones(tmp_path, mo
     assert run_is_complete(disc) and read_run(disc).n_frames > stopped_at
     summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert [s["impeller"] for s in summary] == ["blade", "disc"] and all(s["complete"] for s in summary)
+
+
+def test_analyze_takes_the_grid_cell_size(smoke_run, tmp_path, capsys):
+    """The CoV grid's cell is a setting of the analysis: its size is reported, and changes the CoV."""
+    covs = {}
+    for d in (2.0, 5.0):
+        assert main(["analyze", str(smoke_run), "--out", str(tmp_path / str(d)), "--json", "--cell-diameters", str(d)]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert summary["cell_diameters"] == d
+        covs[d] = summary["percent_mixed_at_recolour"]["quadrants"]
+    assert covs[2.0] != covs[5.0]
+    assert main(["analyze", str(smoke_run), "--cell-diameters", "0"]) == 2
+    assert "--cell-diameters = 0.0: must be a number > 0" in capsys.readouterr().err
