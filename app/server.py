@@ -14,7 +14,9 @@ the same sliders and the same simulation.
 """
 from __future__ import annotations
 
+import errno
 import math
+import socket
 import threading
 import time
 from pathlib import Path
@@ -23,7 +25,8 @@ import numpy as np
 import viser
 import viser.uplot
 
-from mixerlab.controller import COLOURINGS, IMPELLERS, Controller, Snapshot
+from mixerlab.config import ConfigError
+from mixerlab.controller import COLOURINGS, IMPELLERS, Controller, MixingCurve, Snapshot
 
 from .meshes import floor_mesh, impeller_mesh, quaternion_z, shell_mesh
 
@@ -36,6 +39,7 @@ HEIGHT_RAMP = np.array([[0.0, 68, 1, 84], [0.25, 59, 82, 139], [0.5, 33, 145, 14
                         [1.0, 253, 231, 37]])
 COLOURING_LABELS = {"quadrants": "quadrant", "annuli": "annulus", "height": "height"}
 QUALITY_RANGE = (0.01, 0.125)
+DEFAULT_PORT = 8080
 
 
 def colours_for(snap: Snapshot, colouring: str) -> np.ndarray:
@@ -52,6 +56,33 @@ def colours_for(snap: Snapshot, colouring: str) -> np.ndarray:
     out[ok] = palette[labels[ok] % len(palette)]
     out[~ok] = UNCOLOURED
     return out
+
+
+def chart_data(curve: MixingCurve) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The % mixed chart's (revolutions, quadrants, annuli), never empty: viser's uPlot component
+    keeps the x range relative to the data's (min, max), (inf, -inf) for empty arrays, after which
+    its x scale stays NaN for good (no line, no ticks). An empty curve is one point (0, NaN, NaN)."""
+    if len(curve.revolutions) == 0:
+        return np.zeros(1), np.full(1, np.nan), np.full(1, np.nan)
+    return curve.revolutions, np.nan_to_num(curve.quadrants, nan=0.0), np.nan_to_num(curve.annuli, nan=0.0)
+
+
+def _in_use(host: str, port: int) -> ConfigError:
+    return ConfigError(f"port {port} on {host} is in use: choose another port, or give none to take the next "
+                       f"free one from {DEFAULT_PORT}")
+
+
+def _check_port(host: str, port: int) -> None:
+    """Refuse (ConfigError) a port outside 1..65535, or one that cannot be listened on now."""
+    if not (isinstance(port, int) and 1 <= port <= 65535):
+        raise ConfigError(f"port {port!r}: must be a whole number in 1..65535")
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+        socket.create_server((host, port), family=family).close()  # SO_REUSEADDR, as viser's server
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise _in_use(host, port) from None
+        raise ConfigError(f"cannot listen on {host} port {port}: {exc.strerror or exc}") from None
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -81,13 +112,19 @@ def status_markdown(st: dict) -> str:
 
 
 class LabServer:
-    """The viser page of one Controller. host defaults to 127.0.0.1 (this machine only)."""
+    """The viser page of one Controller. host defaults to 127.0.0.1 (this machine only); port
+    None is 8080 or the next free port after it, a port given must be free (else ConfigError)."""
 
-    def __init__(self, controller: Controller, host: str = "127.0.0.1", port: int = 8080,
+    def __init__(self, controller: Controller, host: str = "127.0.0.1", port: int | None = None,
                  presets: dict[str, Path] | None = None, verbose: bool = False):
+        if port is not None:
+            _check_port(host, port)
         self.ctrl = controller
         self.presets = dict(presets or controller.presets)
-        self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        self.server = viser.ViserServer(host=host, port=DEFAULT_PORT if port is None else port, verbose=verbose)
+        if port is not None and self.server.get_port() != port:  # taken since _check_port: viser moved on
+            self.server.stop()
+            raise _in_use(host, port)
         self.server.scene.set_up_direction("+z")
         self._lock = threading.Lock()
         self._cloud = None
@@ -139,7 +176,7 @@ class LabServer:
             self.top_btn = gui.add_button("Top view")
             self.side_btn = gui.add_button("Side view")
         self.plot = gui.add_uplot(
-            data=(np.zeros(0), np.zeros(0), np.zeros(0)),
+            data=chart_data(MixingCurve(np.zeros(0), np.zeros(0), np.zeros(0))),
             series=(viser.uplot.Series(label="revolutions"),
                     viser.uplot.Series(label="quadrants %", stroke="#e63946", width=2),
                     viser.uplot.Series(label="annuli %", stroke="#457b9d", width=2)),
@@ -228,9 +265,8 @@ class LabServer:
                 self._impeller.wxyz = quaternion_z(frame.impeller_angle)
             self.drawn_angle = frame.impeller_angle
             if len(snap.curve.revolutions) != self._curve_len:
-                c = snap.curve
-                self.plot.data = (c.revolutions, np.nan_to_num(c.quadrants, nan=0.0), np.nan_to_num(c.annuli, nan=0.0))
-                self._curve_len = len(c.revolutions)
+                self.plot.data = chart_data(snap.curve)
+                self._curve_len = len(snap.curve.revolutions)
             self.status_md.content = status_markdown(st)
             if st["phase"] != self._phase:
                 busy = st["phase"] in ("building", "settling")

@@ -97,7 +97,7 @@ def reproduce_command(args: argparse.Namespace) -> int:
 def _add_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("preset", nargs="?", default="classroom", help="preset path or shipped name (default: classroom)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
-    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--port", type=int, default=None, help="port to serve on (default: 8080, or the next free one)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
 
 

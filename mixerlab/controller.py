@@ -399,6 +399,15 @@ class Controller:
             self._wake.clear()
         return pending
 
+    def _requeue(self, req: dict) -> None:
+        """Put taken requests back under any made since (those win; step counts add up)."""
+        with self._lock:
+            merged = {**req, **self._pending}
+            for key in ("step", "step_default"):
+                if key in req and key in self._pending:
+                    merged[key] = req[key] + self._pending[key]
+            self._pending = merged
+
     def _iterate(self) -> None:
         requests = self._take()
         if requests:
@@ -440,12 +449,14 @@ class Controller:
             note("rebuild")
             preset, count = req["rebuild"]
             try:
-                config = self._config_for(preset, count)
+                config, path = self._config_for(preset, count)
                 self._build(config)
             except (ConfigError, ValueError, OSError) as exc:
                 self.warning = f"rebuild refused: {exc}"
-                self.phase = "paused" if self.paused else "running"
+                if self.phase == "settling":
+                    self._settle()  # finish the bed that the refused rebuild interrupted
             else:
+                self._preset_path = path
                 # what was asked before the rebuild is about the old scene, except these
                 req = {k: v for k, v in req.items() if k in ("paused", "colouring", "impeller", "rpm", "quality")}
         if "reset" in req:
@@ -481,7 +492,8 @@ class Controller:
             elif self.phase == "error" and not self.paused:
                 self.paused = True  # a tripped guard needs a reset first
 
-    def _config_for(self, preset, count) -> Config:
+    def _config_for(self, preset, count) -> tuple[Config, Path | None]:
+        """The Config of a rebuild request and the preset path it was read from."""
         path = self._preset_path
         if preset is not None:
             path = self.presets.get(str(preset), Path(preset))
@@ -490,11 +502,9 @@ class Controller:
             overrides.append(f"particles.count={count}")
         if path is None:
             if count is None:
-                return self.config
-            return self.config.replace(particles=dataclasses.replace(self.config.particles, count=count))
-        config = Config.from_toml(path, overrides)
-        self._preset_path = Path(path)
-        return config
+                return self.config, None
+            return self.config.replace(particles=dataclasses.replace(self.config.particles, count=count)), None
+        return Config.from_toml(path, overrides), Path(path)
 
     # ----- build, settle, reset, switch ----------------------------------------------------
     def _impeller_for(self, kind: str, config: Config) -> Blade | Disc:
@@ -514,26 +524,34 @@ class Controller:
         """Build the scene of config, settle it (or load the cached bed) and start running.
 
         The first build takes rpm, impeller and time step from config; a rebuild keeps the ones
-        chosen since (the bed settles with the preset's impeller, then switches). Raises
-        ConfigError (old scene kept) when the new scene cannot be filled."""
+        chosen since (the bed settles with the preset's impeller, then switches). The new scene
+        and its Simulator are made before the old ones are freed: when that raises (ConfigError:
+        the scene cannot be filled, or the Simulator refuses it) the old scene is kept, in the
+        phase it was in (unless other numerics settings re-initialised Taichi, freeing its fields)."""
         first = self.sim is None
-        if self.phase == "error":
-            self.paused = False  # a fresh scene starts running
+        phase = self.phase
         self.phase = "building"
         self.warning = ""
         self._publish(force=True)
         start = time.perf_counter()
-        scene = Scene.from_config(config)  # may raise ConfigError: nothing changed yet
         preset_kind = config.impeller.type if config.impeller.type in IMPELLERS else "blade"
         wanted = preset_kind if first else self.impeller
         if first:
             self.dt_fraction = dt_fraction_of(config)
+        try:
+            scene = Scene.from_config(config).replace(impeller=self._impeller_for(preset_kind, config))
+            sim = self._new_sim(scene, config)
+        except Exception:
+            self.phase = phase
+            raise
+        if phase == "error":
+            self.paused = False  # a fresh scene starts running
         self._free()
         self.config = config
-        scene = scene.replace(impeller=self._impeller_for(preset_kind, config))
         self.impeller = preset_kind
-        self._sims = {preset_kind: self._new_sim(scene, config)}
-        self.sim = self._sims[preset_kind]
+        self._sims = {preset_kind: sim}
+        self.sim = sim
+        self._bed = None
         self._geometry_id += 1
         self._t = 0.0
         self._revs = 0.0
@@ -564,12 +582,9 @@ class Controller:
             end = round(config.protocol.settle_s / sim.dt)
             while sim.steps < end and not self._stop.is_set():
                 req = self._take()
+                self._requeue(req)  # everything waits for the bed
                 if "rebuild" in req:  # abandon this bed for the new scene
-                    with self._lock:
-                        self._pending = {**req, **self._pending}
                     return
-                with self._lock:  # everything else waits for the bed
-                    self._pending = {**req, **self._pending}
                 self._chunk(min(self._chunk_steps, end - sim.steps), ramp=False)
                 if self.phase == "error":
                     return

@@ -43,12 +43,14 @@ class Lab:
         self.controller.close()
 
 
-def serve(preset_path: str | Path | None = None, host: str = "127.0.0.1", port: int = 8080, *,
+def serve(preset_path: str | Path | None = None, host: str = "127.0.0.1", port: int | None = None, *,
           overrides: Sequence[str] = (), bed_cache: str | Path | None = DEFAULT_BED_CACHE,
           publish_hz: float = 15.0, block: bool = True, wait_ready: float | None = None,
           out=sys.stdout) -> Lab | None:
     """Serve the lab on preset_path (default presets/classroom.toml) at http://host:port.
 
+    port: None takes 8080 or the next free port after it; a port given must be in 1..65535 and
+    free, else ConfigError (before the simulation starts).
     overrides: dotted `key=value` settings; bed_cache: settled-bed cache directory (None: settle
     every time); block: run until Ctrl-C and return None, else return the running Lab;
     wait_ready: seconds to wait for the first running frame before returning (None: don't wait).
@@ -59,12 +61,14 @@ def serve(preset_path: str | Path | None = None, host: str = "127.0.0.1", port: 
     presets = shipped_presets()
     if path.resolve().parent != PRESET_DIR:
         presets = {path.stem: path, **presets}
-    controller = Controller(path, overrides=overrides, presets=presets, bed_cache=bed_cache, publish_hz=publish_hz)
+    controller = Controller(path, overrides=overrides, presets=presets, bed_cache=bed_cache, publish_hz=publish_hz,
+                            start=False)
     try:
         server = LabServer(controller, host=host, port=port, presets=presets)
     except BaseException:
         controller.close()
         raise
+    controller.start()
     lab = Lab(controller, server)
     print(f"MixerLab: {controller.config.name} at {lab.url}", file=out, flush=True)
     if host in ("0.0.0.0", "::"):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import math
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -132,3 +133,68 @@ def test_rpm_slider_and_impeller_dropdown_drive_the_simulation(lab, page):
         w, _, _, z = server._impeller.wxyz
         drawn = server.drawn_angle
     assert abs(math.remainder(2 * math.atan2(z, w) - drawn, 2 * math.pi)) < 1e-3
+
+
+CHART = """() => {
+    const c = Object.values(window.__viserTestpoints.uplots)[0].chart;  // viser's testpoint: the uPlot object
+    return {data: c.data.map((a) => Array.from(a, (v) => (Number.isFinite(v) ? v : null))),
+            x: [c.scales.x.min, c.scales.x.max]};
+}"""
+STROKES = {"quadrants": (230, 57, 70), "annuli": (69, 123, 157)}  # app.server's series colours
+
+
+def test_mixing_chart_draws_both_curves_after_a_rebuild_and_a_recolour(lab, page):
+    ctrl, server = lab.controller, lab.server
+    ctrl.set_impeller("blade")
+    ctrl.wait_for(lambda s: s.status["impeller"] == "blade", 60)
+
+    # rebuild, and hold the new bed in settling (chunks of the same steps) until the page has drawn
+    # its empty curve: an empty chart once left uPlot's x scale NaN for good (no line, no ticks)
+    hold, real_chunk = threading.Event(), ctrl._chunk
+
+    def chunk(n, ramp=True):
+        if ctrl.phase == "settling":
+            if ctrl.sim.steps > 0:
+                hold.wait(120)
+            n = min(n, 10)
+        real_chunk(n, ramp)
+
+    ctrl._chunk = chunk
+    try:
+        geometry = ctrl.latest().geometry_id
+        ctrl.rebuild(count=0)
+        deadline = time.monotonic() + 60
+        while not (server.last_drawn.geometry_id > geometry and server.last_drawn.status["phase"] == "settling"):
+            assert time.monotonic() < deadline, "the page never drew the settling bed"
+            time.sleep(0.05)
+        page.wait_for_function("() => Object.values(window.__viserTestpoints.uplots)[0].chart.data[0].length <= 1",
+                               timeout=60_000)  # (a busy machine's software WebGL lags seconds)
+        page.wait_for_timeout(500)
+    finally:
+        hold.set()
+        del ctrl._chunk
+    ctrl.wait_for(lambda s: s.status["phase"] == "running" and s.geometry_id > geometry, 60)
+
+    recolours = [key for _, key in ctrl.applied].count("recolour")
+    page.get_by_role("button", name="Recolour now").click()
+    deadline = time.monotonic() + 90
+    while True:
+        chart = page.evaluate(CHART)
+        revs = chart["data"][0]
+        if (len(revs) >= 8 and revs[0] == 0.0 and revs[-1] >= 1.5) or time.monotonic() > deadline:
+            break
+        page.wait_for_timeout(500)
+    revs, *series = chart["data"]
+    assert [key for _, key in ctrl.applied].count("recolour") == recolours + 1  # the button recoloured
+    assert len(revs) >= 8 and revs[0] == 0.0 and revs[-1] >= 1.5, chart  # restarted at the recolour
+    lo, hi = chart["x"]
+    assert lo is not None and hi is not None and lo <= 0.0 and hi >= revs[-1] - 1e-9, chart["x"]  # the x axis spans it
+    for name, values in zip(STROKES, series):
+        assert None not in values, (name, values)
+        assert max(values[len(values) // 2:]) > values[0] + 5.0, (name, values)  # mixing rises after the recolour
+
+    png = page.locator(".uplot-container canvas").first.screenshot()
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float)
+    for name, rgb in STROKES.items():
+        drawn = int((np.linalg.norm(img - np.array(rgb, float), axis=-1) < 40).sum())
+        assert drawn > 150, f"{name}: only {drawn} pixels of its line colour in the chart"

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import mixerlab.controller
+from mixerlab.config import ConfigError
 from mixerlab.controller import Controller, blade_intrusions
 from mixerlab.scene import Blade, Disc
 from mixerlab.simulator import SimulationError
@@ -126,16 +128,77 @@ def test_pause_step_once_and_reset(ctrl):
 def test_rebuild_with_another_particle_count(ctrl):
     n0 = ctrl.latest().status["n"]
     ctrl.set_rpm(90.0)
+    seen = []
+    sub = ctrl.subscribe(lambda s: seen.append((s.status["phase"], s.status["n"], s.status["steps"])))
     ctrl.rebuild(count=150)
-    seen_building = ctrl.wait_for(lambda s: s.status["phase"] in ("building", "settling") or s.status["n"] == 150, 60)
     snap = ctrl.wait_for(lambda s: running(s) and s.status["n"] == 150 and s.status["target_rpm"] == 90.0, 120)
-    assert n0 != 150 and seen_building is not None
+    sub.close()
+    assert n0 != 150
+    assert ("building", n0) in [(phase, n) for phase, n, _ in seen]  # the old scene is shown while building
+    settled = round(ctrl.config.protocol.settle_s / snap.status["dt"])
+    ran = [steps for phase, n, steps in seen if n == 150 and phase in ("running", "paused")]
+    assert ran and min(ran) >= settled  # the new bed settled for settle_s before the impeller ran
     assert snap.frame.x.shape == (150, 3) and snap.labels["quadrants"].shape == (150,)
     ctrl.rebuild(count=0)  # back to the preset's count; the user's rpm survives a rebuild
     snap = ctrl.wait_for(lambda s: running(s) and s.status["n"] == n0, 120)
     assert snap.status["target_rpm"] == 90.0
     snap = ctrl.wait_for(lambda s: s.status["rpm"] == 90.0, 60)  # ramped up from the settled bed's rest
     assert np.isfinite(snap.frame.x).all()
+
+
+def test_refused_rebuild_keeps_the_old_scene_running(ctrl, monkeypatch):
+    sim, n0 = ctrl.sim, ctrl.latest().status["n"]
+    ctrl.rebuild(count=100_000)  # more than the smoke shell holds: the fill refuses it
+    snap = ctrl.wait_for(lambda s: "rebuild refused" in s.status["warning"], 60)
+    snap = ctrl.wait_for(lambda s: running(s) and s.status["steps"] > snap.status["steps"] + 50, 60)
+    assert "particles.count" in snap.status["warning"] and snap.status["n"] == n0 and ctrl.sim is sim
+
+    def refuse(*args, **kwargs):
+        raise ConfigError("scene: refused by the Simulator (test)")
+
+    monkeypatch.setattr(mixerlab.controller, "Simulator", refuse)  # the new Simulator refuses the scene
+    ctrl.pause()
+    ctrl.rebuild(count=150)
+    snap = ctrl.wait_for(lambda s: "(test)" in s.status["warning"], 60)
+    assert snap.status["phase"] == "paused" and snap.status["n"] == n0 and ctrl.sim is sim  # kept, still paused
+    ctrl.resume()
+    ctrl.wait_for(lambda s: running(s) and s.status["steps"] > snap.status["steps"] + 50, 60)
+
+
+def test_rebuild_refused_while_settling_finishes_the_bed():
+    c = Controller(SMOKE, overrides=FAST, bed_cache=None, start=False)
+    try:
+        c.rebuild(count=100_000)  # taken while the first bed settles: the bed is abandoned, then the rebuild refused
+        c.start()
+        snap = c.wait_for(lambda s: running(s) and "rebuild refused" in s.status["warning"], 120)
+        assert (snap.labels["quadrants"] >= 0).all()  # the bed finished settling and was recoloured
+        c.reset()
+        snap = c.wait_for(lambda s: s.status["revolutions"] == 0.0, 30)
+        assert snap.status["steps"] == round(c.config.protocol.settle_s / snap.status["dt"])
+    finally:
+        c.close()
+    assert c.loop_error is None
+
+
+def test_steps_asked_for_while_settling_add_up():
+    c = Controller(SMOKE, overrides=FAST, bed_cache=None, start=False)
+    real_take = c._take
+
+    def take():  # a click that lands between the settling loop taking the requests and putting them back
+        req = real_take()
+        if c.phase == "settling" and req.get("step") == 5:
+            c.step_once(3)
+        return req
+
+    c._take = take
+    try:
+        c.pause()
+        c.step_once(5)
+        c.start()
+        snap = c.wait_for(lambda s: s.status["phase"] == "paused", 120)
+        assert snap.status["steps"] == c._bed[1]["steps"] + 8
+    finally:
+        c.close()
 
 
 def test_impeller_switch_takes_effect_and_blade_returns_clear(ctrl):
