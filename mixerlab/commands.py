@@ -1,4 +1,4 @@
-"""The `mixerlab analyze`, `reproduce`, `serve` and `bench` subcommands (registered by cli.py)."""
+"""The `mixerlab analyze`, `reproduce`, `serve`, `sweep` and `bench` subcommands (registered by cli.py)."""
 from __future__ import annotations
 
 import argparse
@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from . import sweep
 from .cli import PRESET_DIR, Subcommand, UsageError, main, resolve_preset
 
 
@@ -129,5 +130,7 @@ SUBCOMMANDS = {
     "analyze": Subcommand("the paper's figures and a report of one run file", _add_analyze, analyze_command),
     "reproduce": Subcommand("run the paper's cases and compare with its results", _add_reproduce, reproduce_command),
     "serve": Subcommand("the browser lab: live particles, sliders, mixing curves", _add_serve, serve_command),
+    "sweep": Subcommand("sweeps and seed ensembles of runs on Dask, with error bars", sweep.add_arguments,
+                        sweep.command),
     "bench": Subcommand("benchmarks that print tables (accuracy: speed against error)", _add_bench, bench_command),
 }

@@ -1,0 +1,461 @@
+"""`mixerlab sweep SWEEP.toml [--scheduler ADDRESS] [--workers N] [--out DIR]`: sweeps and seed ensembles
+of ordinary runs on Dask, with error bars.
+
+A sweep file (presets/sweeps/*.toml; a shipped one may be named without its folder and suffix):
+
+    base = "smoke"              # the preset, a .toml path or a shipped preset's name (as `mixerlab run` takes it)
+    seeds = 2                   # each point runs with seed = 1 .. seeds (the seed of the fill); default 1
+    combine = "cross"           # "cross": every combination of the axes' values; "zip": their i-th values together
+    reference = {"numerics.dt_fraction" = 0.025}  # optional: the point the others are compared with
+
+    [set]                       # optional: `--set` overrides for every job
+    "protocol.run_s" = 0.2
+
+    [axes]                      # optional: `--set` key -> its values (none: one point, an ensemble of seeds)
+    "numerics.dt_fraction" = [0.05, 0.025]
+
+`seed`, `numerics.threads` and `output.path` are set by the sweep itself. Every job's config is checked
+before anything starts.
+
+Each job (a point and a seed) is one `mixerlab run` in a fresh process, started by a task on a Dask
+worker, with numerics.threads = 1 and no bed cache (each job settles its own bed, so wall times
+compare), into DIR/runs/NAME.h5 (NAME from the axis values and the seed). The task then measures the
+run with report.analyze_run (the measures of `mixerlab analyze`) and writes its record atomically to
+DIR/runs/NAME.json. A job with a record there (and a complete run, unless a guard stopped it) is not
+run again; an unfinished one is run again from the start. wall_s is the whole `mixerlab run` process
+(start-up and kernel compilation included). With --scheduler, DIR and the preset must be at the same
+paths on the workers' machines.
+
+DIR/results.csv and .json: one row per job (settings, outcome, wall_s, particle_steps_per_s, the
+flattened summary). DIR/points.csv and .json: one row per point and measure over the seeds that ran to
+the end (guard stops are counted, never averaged): n, mean, sd and the 95 % Student t interval; and,
+with a reference, the difference from the reference's mean with its 95 % Welch interval, which counts
+only when it excludes 0.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import ctypes
+import importlib.util
+import itertools
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from .cli import PRESET_DIR, UsageError, resolve_preset
+from .config import Config, ConfigError
+from .provenance import digest
+from .stats import mean_interval, welch_difference
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+try:
+    _PRCTL = ctypes.CDLL(None, use_errno=True).prctl  # Linux
+except (OSError, AttributeError):
+    _PRCTL = None
+PR_SET_PDEATHSIG = 1
+
+SWEEP_DIR = PRESET_DIR / "sweeps"
+KEYS = ("base", "seeds", "combine", "set", "axes", "reference")
+COMBINES = ("cross", "zip")
+SET_BY_SWEEP = ("seed", "numerics.threads", "output.path")
+GUARD_STOP = "guard stop"
+FINISHED = ("ok", GUARD_STOP)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A checked sweep file: the base preset, seeds per point, how the axes combine, overrides and axes."""
+
+    path: Path
+    base: Path
+    seeds: int
+    combine: str
+    fixed: dict
+    axes: dict
+    reference: dict | None
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of the sweep: its point (axis key -> value), seed, `--set` items, run file and config digest."""
+
+    name: str
+    point: dict
+    seed: int
+    base: str
+    overrides: tuple
+    run: str
+    digest: str
+
+    def settings(self) -> dict:
+        """The job's columns of the results table: its name, axis values and seed."""
+        return {"job": self.name, **self.point, "seed": self.seed}
+
+
+# ----- the sweep file ----------------------------------------------------------------------------
+def resolve_sweep(text: str) -> Path:
+    """A sweep file's path, or the name of a shipped one (`smoke-dt` for presets/sweeps/smoke-dt.toml)."""
+    path, named = Path(text), SWEEP_DIR / f"{text}.toml"
+    if path.is_file() or path.suffix == ".toml" or not named.is_file():
+        return path
+    return named
+
+
+def _flatten(table: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} -> {"a.b": 1}: dotted keys may be written quoted or as TOML tables."""
+    flat = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
+
+
+def _check_values(where: str, table: str, values: dict, lists: bool) -> None:
+    """Plain values (lists of them for axes), no key the sweep sets itself."""
+    for key, value in values.items():
+        if key in SET_BY_SWEEP:
+            raise UsageError(f"{where}: [{table}] '{key}': set by the sweep itself (seed by 'seeds', "
+                             f"numerics.threads = 1, output.path under --out)")
+        if lists and not isinstance(value, list):
+            raise UsageError(f"{where}: axis '{key}' = {value!r} must be a list of values")
+        if lists and not value:
+            raise UsageError(f"{where}: axis '{key}' is empty; give it at least one value")
+        bad = [v for v in (value if lists else [value]) if not isinstance(v, (bool, int, float, str))]
+        if bad:
+            raise UsageError(f"{where}: [{table}] '{key}' = {bad[0]!r}: must be a number, string or boolean")
+
+
+def load_sweep(text: str) -> Sweep:
+    """Read and check a sweep file's keys and values (the configs they make are checked by plan)."""
+    path = resolve_sweep(text)
+    if not path.is_file():
+        shipped = ", ".join(sorted(p.stem for p in SWEEP_DIR.glob("*.toml")))
+        raise UsageError(f"sweep file '{text}' not found (give a .toml path or a shipped sweep: {shipped})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise UsageError(f"{path}: cannot read it as TOML: {exc}") from None
+    unknown = [k for k in data if k not in KEYS]
+    if unknown:
+        raise UsageError(f"{path}: unknown key '{unknown[0]}'; allowed: {', '.join(KEYS)}")
+    if not isinstance(data.get("base"), str):
+        raise UsageError(f"{path}: 'base' must name the preset (a .toml path or a shipped preset such as smoke)")
+    try:
+        base = resolve_preset(data["base"]).resolve()
+    except UsageError as exc:
+        raise UsageError(f"{path}: base: {exc}") from None
+    seeds, combine = data.get("seeds", 1), data.get("combine", "cross")
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise UsageError(f"{path}: 'seeds' = {seeds!r} must be a whole number >= 1")
+    if combine not in COMBINES:
+        raise UsageError(f"{path}: 'combine' = {combine!r}; allowed: {', '.join(COMBINES)}")
+    tables = {}
+    for table in ("set", "axes", "reference"):
+        if not isinstance(data.get(table, {}), dict):
+            raise UsageError(f"{path}: '{table}' must be a table of setting = value")
+        tables[table] = _flatten(data.get(table, {}))
+    fixed, axes, reference = tables["set"], tables["axes"], tables["reference"]
+    _check_values(str(path), "set", fixed, lists=False)
+    _check_values(str(path), "axes", axes, lists=True)
+    both = [k for k in axes if k in fixed]
+    if both:
+        raise UsageError(f"{path}: '{both[0]}' is both in [set] and in [axes]; keep one")
+    lengths = {len(v) for v in axes.values()}
+    if combine == "zip" and len(lengths) > 1:
+        raise UsageError(f"{path}: combine = 'zip' needs axes of one length; got "
+                         + ", ".join(f"'{k}' {len(v)}" for k, v in axes.items()))
+    sweep = Sweep(path, base, seeds, combine, fixed, axes, reference or None)
+    if reference and reference not in points(sweep):
+        raise UsageError(f"{path}: reference {_label(reference)} is not a point of the sweep (it needs one value "
+                         f"of each axis: {', '.join(axes) or 'no axes'})")
+    return sweep
+
+
+def points(sweep: Sweep) -> list[dict]:
+    """The sweep's points in order, each axis key -> value ([{}] without axes)."""
+    if not sweep.axes:
+        return [{}]
+    combined = itertools.product if sweep.combine == "cross" else zip
+    return [dict(zip(sweep.axes, values)) for values in combined(*sweep.axes.values())]
+
+
+def _label(point: dict) -> str:
+    return ", ".join(f"{k}={_text(v)}" for k, v in point.items()) or "(the base preset)"
+
+
+def _text(value) -> str:
+    """A value as `--set` takes it (TOML): strings quoted, booleans lower case, floats exact."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return json.dumps(value) if isinstance(value, str) else repr(value)
+
+
+def job_name(point: dict, seed: int) -> str:
+    """The run file's stem: axis key-value pairs and the seed, e.g. numerics.dt_fraction-0.05__seed-1."""
+    parts = [f"{key}-{value if isinstance(value, str) else _text(value)}" for key, value in point.items()]
+    return re.sub(r"[^A-Za-z0-9.+-]", "_", "__".join([*parts, f"seed-{seed}"]))
+
+
+def plan(sweep: Sweep, out: Path) -> list[Job]:
+    """Every job of the sweep, each one's config built and checked first (ConfigError names the point)."""
+    jobs = []
+    for point in points(sweep):
+        for seed in range(1, sweep.seeds + 1):
+            overrides = [f"{k}={_text(v)}" for k, v in {**sweep.fixed, **point}.items()]
+            overrides += [f"seed={seed}", "numerics.threads=1"]
+            try:
+                config = Config.from_toml(sweep.base, overrides)
+            except ConfigError as exc:
+                raise ConfigError(f"{sweep.path}: point {_label(point)}: {exc}") from None
+            name = job_name(point, seed)
+            jobs.append(Job(name, point, seed, str(sweep.base), tuple(overrides), str(out / "runs" / f"{name}.h5"),
+                            digest(config.to_dict())))
+    names = [job.name for job in jobs]
+    twice = [name for name in names if names.count(name) > 1]
+    if twice:
+        raise UsageError(f"{sweep.path}: two jobs would share the run file '{twice[0]}.h5' "
+                         f"(a value repeated in an axis?)")
+    return jobs
+
+
+# ----- one job -----------------------------------------------------------------------------------
+def _result_path(job: Job) -> Path:
+    return Path(job.run).with_suffix(".json")
+
+
+def finished(job: Job) -> dict | None:
+    """The job's record if it finished in an earlier sweep (record there, run complete or guard-stopped)."""
+    from .reproduce import run_is_complete
+
+    path = _result_path(job)
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    if record.get("digest") != job.digest:
+        raise UsageError(f"'{path}' was made with other settings than this sweep's job (another base or [set]); "
+                         f"give another --out, or remove it to run the job again")
+    if record["outcome"] == "ok" and not run_is_complete(Path(job.run)):
+        return None
+    return record
+
+
+def _outcome(done: subprocess.CompletedProcess) -> tuple[str, str]:
+    """("ok", ""), ("guard stop", the diagnosis) or ("failed", why) from `mixerlab run`'s exit code and stderr."""
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    said = [line.removeprefix("mixerlab run: ") for line in lines if line.startswith("mixerlab run: ")]
+    message = said[-1] if said else (lines[-1] if lines else "")
+    if done.returncode == 0:
+        return "ok", ""
+    if done.returncode == 1 and message.startswith("simulation failed: "):
+        return GUARD_STOP, message.removeprefix("simulation failed: ")
+    return "failed", f"mixerlab run exited {done.returncode}: {message}"
+
+
+def _plain(value):
+    """JSON-safe: NaN and infinities become null."""
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _write_json(path: Path, data) -> None:
+    """Write JSON atomically (a temporary in the same folder, then os.replace)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+def _stop_with_worker() -> None:
+    """In a job's `mixerlab run` before it starts (Linux): SIGTERM it (a checkpoint, exit 143) when the
+    worker that started it dies, so that no run goes on writing into DIR after the sweep was killed."""
+    _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def run_job(job: Job) -> dict:
+    """Run one job (on a Dask worker): `mixerlab run` in a fresh process, then report.analyze_run.
+    Writes the record beside the run file when the job finished (ok or guard stop); returns it."""
+    from .io import read_run
+    from .report import analyze_run
+
+    run = Path(job.run)
+    run.parent.mkdir(parents=True, exist_ok=True)
+    argv = [sys.executable, "-m", "mixerlab.cli", "run", job.base, "--out", str(run), "--overwrite", "--quiet",
+            "--no-bed-cache", *(a for item in job.overrides for a in ("--set", item))]
+    start = time.perf_counter()
+    done = subprocess.run(argv, capture_output=True, text=True, preexec_fn=_stop_with_worker if _PRCTL else None)
+    wall = time.perf_counter() - start
+    outcome, diagnosis = _outcome(done)
+    record = {**job.settings(), "outcome": outcome, "diagnosis": diagnosis, "wall_s": wall}
+    try:
+        if outcome in FINISHED:
+            frames = read_run(run)
+            steps = int(frames.steps[-1])
+            record |= {"particles": frames.n_particles, "steps": steps,
+                       "particle_steps_per_s": frames.n_particles * steps / wall}
+        if outcome == "ok":
+            measures = _flatten(analyze_run(run).summary())
+            record |= {k: v for k, v in measures.items() if k not in record}
+    except (OSError, KeyError, ValueError) as exc:
+        record |= {"outcome": "failed", "diagnosis": f"cannot measure {run.name}: {exc}"}
+    record |= {"run": f"runs/{run.name}", "digest": job.digest}
+    record = {k: _plain(v) for k, v in record.items()}
+    if record["outcome"] in FINISHED:
+        _write_json(_result_path(job), record)
+    return record
+
+
+# ----- many jobs on Dask -------------------------------------------------------------------------
+@contextmanager
+def _client(scheduler: str | None, workers: int) -> Iterator:
+    """A Dask client of the cluster at scheduler, else of a local cluster of worker processes."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is None:
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address="127.0.0.1:8787") as cluster, Client(cluster) as client:
+            yield client
+        return
+    try:
+        client = Client(scheduler, timeout="10s")
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise UsageError(f"--scheduler: cannot reach the Dask scheduler '{scheduler}': {exc}") from None
+    with client:
+        yield client
+
+
+def dashboard(client) -> str:
+    """The address of the cluster's Dask dashboard (its plots need bokeh, which the link's page asks for)."""
+    link = client.dashboard_link
+    return link if importlib.util.find_spec("bokeh") else f"{link} (its plots need bokeh: pip install bokeh)"
+
+
+def execute(client, jobs: list[Job]) -> list[dict]:
+    """Run the jobs on the client's cluster, with a progress bar; their records as they finish."""
+    from dask.distributed import as_completed
+    from tqdm import tqdm
+
+    futures = {client.submit(run_job, job, pure=False): job for job in jobs}
+    records = []
+    for future in tqdm(as_completed(futures), total=len(futures), unit="job", desc="sweep", file=sys.stderr,
+                       dynamic_ncols=True):
+        try:
+            records.append(future.result())
+        except Exception as exc:  # the task could not run (a worker died, or the job cannot be unpickled there)
+            why = f"{type(exc).__name__}: {exc}"
+            records.append({**futures[future].settings(), "outcome": "failed", "diagnosis": why})
+    return records
+
+
+# ----- the tables ------------------------------------------------------------------------------
+def _numbers(records: list[dict], measure: str) -> list[float]:
+    values = [r.get(measure) for r in records]
+    return [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+
+
+def _measures(records: list[dict], settings: list[str]) -> list[str]:
+    """The numeric columns of the records, in order of appearance, other than the settings."""
+    names = dict.fromkeys(["wall_s", "particle_steps_per_s"])
+    for record in records:
+        names.update(dict.fromkeys(k for k, v in record.items()
+                                   if isinstance(v, (int, float)) and not isinstance(v, bool)))
+    return [name for name in names if name not in settings]
+
+
+def point_rows(sweep: Sweep, records: list[dict]) -> list[dict]:
+    """Per point and measure, over the seeds that ran to the end: n, mean, sd, 95 % t interval; with a
+    reference, the difference from its mean, the 95 % Welch interval and whether it counts."""
+    keys = list(sweep.axes)
+    at = {}
+    for record in records:
+        at.setdefault(tuple(record[k] for k in keys), []).append(record)
+    ok = {p: [r for r in rs if r["outcome"] == "ok"] for p, rs in at.items()}
+    reference = ok.get(tuple(sweep.reference[k] for k in keys), []) if sweep.reference else None
+    measures = _measures([r for rs in ok.values() for r in rs], [*keys, "seed"])
+    rows = []
+    for point in points(sweep):
+        here = tuple(point.values())
+        count = {o: sum(r["outcome"] == o for r in at.get(here, [])) for o in (GUARD_STOP, "failed")}
+        for measure in measures:
+            values = _numbers(ok.get(here, []), measure)
+            s = mean_interval(values)
+            row = {**point, "measure": measure, "n": s.n, "guard_stops": count[GUARD_STOP], "failed": count["failed"],
+                   "mean": s.mean, "sd": s.sd, "ci95_low": s.low, "ci95_high": s.high,
+                   "reference": point == sweep.reference}
+            if reference is not None and point != sweep.reference:
+                d = welch_difference(values, _numbers(reference, measure))
+                row |= {"diff": d.diff, "diff_ci95_low": d.low, "diff_ci95_high": d.high, "counts": d.counts}
+            rows.append({k: _plain(v) for k, v in row.items()})
+    return rows
+
+
+def write_table(stem: Path, rows: list[dict]) -> None:
+    """stem.csv (columns in order of appearance, blank where a row has none) and stem.json."""
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    with stem.with_suffix(".csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, columns, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    stem.with_suffix(".json").write_text(json.dumps(rows, indent=1))
+
+
+# ----- the command -------------------------------------------------------------------------------
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sweep", help="sweep file (TOML: base, seeds, combine, [set], [axes], reference; e.g. "
+                   "presets/sweeps/smoke-dt.toml), or a shipped sweep's name (smoke-dt)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786 "
+                   "(default: a local cluster of --workers processes)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the local cluster (default: one a core)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="sweep folder (default: sweeps/<sweep file name>)")
+
+
+def command(args: argparse.Namespace) -> int:
+    """`mixerlab sweep`: check everything, run the unfinished jobs on Dask, write the tables."""
+    if args.scheduler and args.workers is not None:
+        raise UsageError("--workers sizes the local cluster; with --scheduler the cluster's own workers run the jobs")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be at least 1")
+    sweep = load_sweep(args.sweep)
+    out = (args.out or Path("sweeps") / sweep.path.stem).resolve()
+    jobs = plan(sweep, out)
+    before = {job.name: record for job in jobs if (record := finished(job))}
+    todo = [job for job in jobs if job.name not in before]
+    records = list(before.values())
+    if todo:
+        with _client(args.scheduler, min(args.workers or os.cpu_count() or 1, len(todo))) as client:
+            print(f"mixerlab sweep: Dask dashboard: {dashboard(client)}", file=sys.stderr)
+            records += execute(client, todo)
+    order = {job.name: i for i, job in enumerate(jobs)}
+    records.sort(key=lambda r: order[r["job"]])
+    out.mkdir(parents=True, exist_ok=True)
+    write_table(out / "results", records)
+    write_table(out / "points", point_rows(sweep, records))
+    tally = {o: sum(r["outcome"] == o for r in records) for o in ("ok", GUARD_STOP, "failed")}
+    print(f"{len(jobs)} jobs ({len(todo)} run now, {len(before)} finished before): {tally['ok']} ok, "
+          f"{tally[GUARD_STOP]} guard stops, {tally['failed']} failed; wrote {out}/results.csv, results.json, "
+          f"points.csv and points.json")
+    for record in records:
+        if record["outcome"] == "failed":
+            print(f"mixerlab sweep: {record['job']}: {record['diagnosis']}", file=sys.stderr)
+    return 1 if tally["failed"] else 0

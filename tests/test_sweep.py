@@ -1,0 +1,240 @@
+"""mixerlab sweep: a shipped sweep on a local Dask cluster, its resumption, a separate scheduler and
+worker, bad sweep files, and the statistics (t interval, Welch difference, guard stops left out)."""
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import mixerlab.commands
+import mixerlab.sweep
+from mixerlab.cli import Subcommand, main
+from mixerlab.reproduce import run_is_complete
+from mixerlab.stats import mean_interval, t_quantile, welch_difference
+from mixerlab.sweep import Sweep, point_rows
+
+DASK = Path(sys.executable).parent / "dask"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def sweep(*argv) -> int:
+    """`mixerlab sweep ARGV` through mixerlab.cli.main, with the subcommand registered for the call."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(mixerlab.commands.SUBCOMMANDS, "sweep",
+                   Subcommand("sweep", mixerlab.sweep.add_arguments, mixerlab.sweep.command))
+        return main(["sweep", *map(str, argv)])
+
+
+def _no_cluster(*_):
+    raise AssertionError("a Dask cluster was started")
+
+
+@pytest.fixture(scope="module")
+def smoke_dt(tmp_path_factory):
+    """The shipped smoke-dt sweep (2 points x 2 seeds) on a local cluster of 2 workers; (DIR, stdout)."""
+    out = tmp_path_factory.mktemp("sweep") / "smoke-dt"
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = sweep("smoke-dt", "--workers", "2", "--out", out)
+    assert code == 0, stderr.getvalue()[-2000:]
+    assert "Dask dashboard: http://" in stderr.getvalue()
+    return out, stdout.getvalue()
+
+
+def test_shipped_sweep_runs_on_a_local_cluster_into_tables(smoke_dt):
+    out, stdout = smoke_dt
+    assert "4 jobs (4 run now, 0 finished before): 4 ok, 0 guard stops, 0 failed" in stdout
+    results = json.loads((out / "results.json").read_text())
+    assert [(r["numerics.dt_fraction"], r["seed"]) for r in results] == [(0.1, 1), (0.1, 2), (0.05, 1), (0.05, 2)]
+    for r in results:
+        assert (out / r["run"]).is_file() and (out / r["run"]).with_suffix(".json").is_file()
+        assert r["outcome"] == "ok" and r["wall_s"] > 0 and r["particle_steps_per_s"] > 0
+        assert 0 <= r["percent_mixed_at_13_rev.quadrants"] <= 110 and "omega_core_rad_s" in r
+    assert len(list(csv.DictReader((out / "results.csv").open()))) == 4
+    points = {(p["numerics.dt_fraction"], p["measure"]): p for p in json.loads((out / "points.json").read_text())}
+    steps_ref, steps = points[(0.05, "steps")], points[(0.1, "steps")]
+    assert steps_ref["reference"] and "diff" not in steps_ref and steps_ref["n"] == 2
+    assert steps["diff"] == pytest.approx(-steps_ref["mean"] / 2, rel=0.01) and steps["counts"]  # half the steps
+    mixed = points[(0.1, "percent_mixed_at_13_rev.quadrants")]
+    assert mixed["ci95_low"] <= mixed["mean"] <= mixed["ci95_high"]
+    assert mixed["diff_ci95_low"] <= mixed["diff"] <= mixed["diff_ci95_high"]
+
+
+def test_second_sweep_reruns_nothing(smoke_dt, monkeypatch, capsys, tmp_path):
+    out, _ = smoke_dt
+    runs = sorted((out / "runs").iterdir())
+    stamps = [p.stat().st_mtime_ns for p in runs]
+    monkeypatch.setattr(mixerlab.sweep, "_client", _no_cluster)
+    assert sweep("smoke-dt", "--out", out) == 0
+    assert "4 jobs (0 run now, 4 finished before): 4 ok" in capsys.readouterr().out
+    assert sorted((out / "runs").iterdir()) == runs and [p.stat().st_mtime_ns for p in runs] == stamps
+    other = tmp_path / "other.toml"  # the same jobs' names with other settings: refused, nothing touched
+    other.write_text('base = "smoke"\nseeds = 2\n[set]\n"impeller.rpm" = 120.0\n'
+                     '[axes]\n"numerics.dt_fraction" = [0.1, 0.05]\n')
+    assert sweep(other, "--out", out) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "was made with other settings" in err[0]
+    assert [p.stat().st_mtime_ns for p in runs] == stamps
+
+
+def _alive(group: int) -> list[str]:
+    """The processes of a process group that still run (zombies aside)."""
+    ps = subprocess.run(["ps", "-o", "pid=,stat=,args=", "-g", str(group)], capture_output=True, text=True).stdout
+    return [line for line in ps.splitlines() if line.split()[1][0] != "Z"]
+
+
+def test_a_killed_sweep_keeps_its_finished_jobs_and_leaves_no_run_behind(tmp_path, capsys):
+    """`kill PID` of the sweep while its second job runs: the first job's record stays, the running
+    `mixerlab run` stops with its worker, and the next sweep runs only the second job."""
+    path, out = tmp_path / "ensemble.toml", tmp_path / "out"
+    path.write_text('base = "smoke"\nseeds = 2\n[set]\n"protocol.run_s" = 0.05\n')
+    code = "import sys; from tests.test_sweep import sweep; sys.exit(sweep(*sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, path, "--workers", "1", "--out", out], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / "runs" / "seed-2.h5").exists():  # the first job has finished, the second runs
+            assert proc.poll() is None and time.monotonic() < deadline, "the second job did not start"
+            time.sleep(0.2)
+        proc.terminate()
+        proc.wait(timeout=60)
+        deadline = time.monotonic() + 30
+        while _alive(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(proc.pid)
+    finally:
+        if _alive(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert [p.name for p in out.glob("runs/*.json")] == ["seed-1.json"]
+    assert not run_is_complete(out / "runs" / "seed-2.h5")  # stopped, not left to go on as an orphan
+    assert sweep(path, "--workers", "1", "--out", out) == 0
+    assert "2 jobs (1 run now, 1 finished before): 2 ok" in capsys.readouterr().out
+
+
+@pytest.fixture
+def scheduler(tmp_path):
+    """A `dask scheduler` and a `dask worker` on 127.0.0.1 (a free port), each in its own process group,
+    stopped at the end whatever happens; yields the scheduler's address."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    log = (tmp_path / "dask.log").open("w")
+    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+                              "--dashboard-address", "127.0.0.1:0"],
+                              stdout=log, stderr=log, start_new_session=True)]
+    try:
+        deadline = time.monotonic() + 60
+        while socket.socket().connect_ex(("127.0.0.1", port)) != 0:
+            assert time.monotonic() < deadline and procs[0].poll() is None, "the dask scheduler did not start"
+            time.sleep(0.2)
+        procs.append(subprocess.Popen([DASK, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--nworkers",
+                                       "1", "--no-dashboard", "--dashboard-address", "127.0.0.1:0"],
+                                      stdout=log, stderr=log, start_new_session=True))
+        yield address
+    finally:
+        for proc in reversed(procs):
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        log.close()
+
+
+def test_sweep_through_a_separate_scheduler_with_a_guard_stop(scheduler, tmp_path, capsys):
+    """One point runs to the end, the other trips the speed guard: reported as such, never averaged."""
+    path = tmp_path / "guard.toml"
+    path.write_text('base = "smoke"\nreference = {"guards.max_speed_m_s" = 0.0}\n'
+                    '[set]\n"protocol.run_s" = 0.05\n[axes]\n"guards.max_speed_m_s" = [0.0, 0.01]\n')
+    assert sweep(path, "--scheduler", scheduler, "--out", tmp_path / "out") == 0
+    captured = capsys.readouterr()
+    assert "2 jobs (2 run now, 0 finished before): 1 ok, 1 guard stops, 0 failed" in captured.out
+    assert "Dask dashboard: http://127.0.0.1:" in captured.err
+    ok, stopped = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert ok["outcome"] == "ok" and stopped["outcome"] == "guard stop"
+    assert stopped["diagnosis"].startswith("speed guard:") and "percent_mixed_at_13_rev.quadrants" not in stopped
+    assert (tmp_path / "out" / stopped["run"]).with_suffix(".json").is_file()  # a guard stop is a finished job
+    points = json.loads((tmp_path / "out" / "points.json").read_text())
+    rows = {(r["guards.max_speed_m_s"], r["measure"]): r for r in points}
+    assert rows[(0.01, "wall_s")]["n"] == 0 and rows[(0.01, "wall_s")]["guard_stops"] == 1
+    assert rows[(0.01, "wall_s")]["mean"] is None and rows[(0.0, "wall_s")]["n"] == 1
+
+
+BAD = {
+    "unknown key": ('base = "smoke"\nsedes = 2\n', "unknown key 'sedes'; allowed: base, seeds"),
+    "empty axis": ('base = "smoke"\n[axes]\n"impeller.rpm" = []\n', "axis 'impeller.rpm' is empty"),
+    "no such preset": ('base = "no-such-preset"\n', "base: preset: file 'no-such-preset' not found"),
+    "not a config key": ('base = "smoke"\n[axes]\n"numerics.dt_fractoin" = [0.05]\n',
+                         "point numerics.dt_fractoin=0.05: ", "unknown key 'numerics.dt_fractoin'"),
+    "one bad point": ('base = "smoke"\n[axes]\n"numerics.dt_fraction" = [0.05, 0.5]\n',
+                      "point numerics.dt_fraction=0.5: ", "'numerics.dt_fraction' = 0.5"),
+    "seed as an axis": ('base = "smoke"\ncombine = "zip"\n[axes]\n"impeller.rpm" = [100.0, 150.0]\n'
+                            '"seed" = [1]\n', "[axes] 'seed': set by the sweep itself"),
+    "zip lengths": ('base = "smoke"\ncombine = "zip"\n[axes]\n"impeller.rpm" = [100.0, 150.0]\n'
+                    '"numerics.dt_fraction" = [0.05]\n', "needs axes of one length; got 'impeller.rpm' 2"),
+    "no seeds": ('base = "smoke"\nseeds = 0\n', "'seeds' = 0 must be a whole number >= 1"),
+    "reference off the grid": ('base = "smoke"\nreference = {"impeller.rpm" = 90.0}\n[axes]\n'
+                               '"impeller.rpm" = [100.0]\n', "reference impeller.rpm=90.0 is not a point"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_sweep_file_is_one_line_exit_2_and_starts_nothing(case, tmp_path, monkeypatch, capsys):
+    text, *wanted = BAD[case]
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    monkeypatch.setattr(mixerlab.sweep, "_client", _no_cluster)
+    assert sweep(path, "--out", tmp_path / "out") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mixerlab sweep: ") and all(w in err[0] for w in wanted), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_t_quantile_matches_closed_forms():
+    assert t_quantile(0.975, 1) == pytest.approx(math.tan(0.475 * math.pi), rel=1e-12)  # Cauchy
+    assert t_quantile(0.975, 2) == pytest.approx(0.95 * math.sqrt(2 / (1 - 0.95**2)), rel=1e-12)
+    a = 4 * 0.995 * 0.005  # df = 4: t = 2 sqrt(cos(acos(sqrt(a)) / 3) / sqrt(a) - 1)
+    exact = 2 * math.sqrt(math.cos(math.acos(math.sqrt(a)) / 3) / math.sqrt(a) - 1)
+    assert t_quantile(0.995, 4) == pytest.approx(exact, rel=1e-12)
+    assert t_quantile(0.025, 7.5) == pytest.approx(-t_quantile(0.975, 7.5), rel=1e-12)
+    assert t_quantile(0.975, 1e7) == pytest.approx(1.959964, abs=1e-5)  # the normal limit
+
+
+def test_mean_interval_and_welch_difference_against_known_values():
+    s = mean_interval([1.0, 2.0, 3.0, 4.0, 5.0])  # t(0.975, 4) = 2.776445105
+    assert (s.n, s.mean, s.sd) == (5, 3.0, pytest.approx(math.sqrt(2.5)))
+    half = 2.776445105 * math.sqrt(2.5 / 5)
+    assert (s.low, s.high) == (pytest.approx(3 - half), pytest.approx(3 + half))
+    assert math.isnan(mean_interval([1.0]).low)
+    d = welch_difference([1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0, 8.0, 10.0])  # R: t.test(...) df 5.5208, CI below
+    assert (d.diff, d.df) == (-3.5, pytest.approx(5.5208, abs=1e-4))
+    assert (d.low, d.high) == (pytest.approx(-7.385368, abs=1e-6), pytest.approx(0.385368, abs=1e-6))
+    assert not d.counts
+    assert welch_difference([10.0, 11.0, 12.0], [1.0, 2.0, 3.0]).counts
+
+
+def test_points_leave_guard_stops_out_of_the_averages():
+    sweep_ = Sweep(Path("s.toml"), Path("smoke.toml"), 3, "cross", {}, {"impeller.rpm": [100.0, 150.0]},
+                   {"impeller.rpm": 100.0})
+    records = [{"impeller.rpm": 100.0, "seed": k, "outcome": "ok", "wall_s": 1.0, "mixed": m}
+               for k, m in ((1, 50.0), (2, 52.0), (3, 54.0))]
+    records += [{"impeller.rpm": 150.0, "seed": 1, "outcome": "ok", "wall_s": 1.0, "mixed": 60.0},
+                {"impeller.rpm": 150.0, "seed": 2, "outcome": "ok", "wall_s": 1.0, "mixed": 62.0},
+                {"impeller.rpm": 150.0, "seed": 3, "outcome": "guard stop", "wall_s": 1.0, "mixed": 1e9}]
+    rows = {(r["impeller.rpm"], r["measure"]): r for r in point_rows(sweep_, records)}
+    fast = rows[(150.0, "mixed")]
+    assert (fast["n"], fast["guard_stops"], fast["mean"]) == (2, 1, 61.0)
+    assert fast["diff"] == 9.0 and fast["counts"] == (fast["diff_ci95_low"] > 0)
+    assert rows[(100.0, "mixed")]["reference"] and "diff" not in rows[(100.0, "mixed")]
+    assert {m for _, m in rows} == {"wall_s", "particle_steps_per_s", "mixed"}  # the axis and the seed are settings
