@@ -1,8 +1,9 @@
-"""Speed against error (issue 7): the sweep of mixerlab.accuracy as a table and a Pareto plot.
+"""Speed against error over seed ensembles: the factor sweeps of mixerlab.accuracy on Dask, a table and a Pareto plot.
 
-    python benchmarks/accuracy.py [--factors "dt/t_c" precision ...] [--revolutions 2] [--out docs/accuracy]
+    python benchmarks/accuracy.py [--factors dt precision ...] [--seeds 5] [--workers N | --scheduler ADDRESS]
+                                  [--out docs/accuracy] [--runs sweeps/accuracy] [--quick]
 
-Same as `mixerlab bench accuracy`.
+Same as `mixerlab bench accuracy` (docs/ACCURACY.md).
 """
 import sys
 

@@ -1,210 +1,336 @@
-"""Speed against error: sweep the settings that trade one for the other, one factor at a time.
+"""`mixerlab bench accuracy`: speed against error, with error bars over seed ensembles.
 
-For each setting the same small mixer (presets/accuracy.toml) is run twice, blade and disc, through
-settle -> recolour -> a few revolutions, and measured: wall time per simulated second, the
-restitution of a binary impact at that setting, the settled bed depth and solids fraction, the
-% mixed of the blade by quadrants and of the disc by annuli, and the disc's omega(r) profile. Errors
-are against the finest setting of the same factor.
+Each factor is one sweep file, presets/sweeps/accuracy-NAME.toml (FACTORS): one axis (zipped keys
+where one value sets several) of ordinary `mixerlab run` jobs of presets/accuracy.toml against its
+reference setting, 5 seeds a point. Every sweep runs once with the blade and once with the disc, and
+all their jobs share one Dask cluster (sweep.run_plans); each sweep keeps its own folder under --runs
+(runs, results and points tables; finished jobs are not run again).
+
+Every number here is read from the sweeps' point rows (sweep.point_rows: the mean over the seeds with
+its 95 % t interval, and the difference from the reference with its 95 % Welch interval), whose
+measures are those of `mixerlab analyze` (report.analyze_run). % mixed is taken at the end of the run,
+for both colourings of both impellers: the labels never enter the physics, so each run gives both for
+free, the four are the paper's Table 1 cases, and a setting can be good for one flow and not another.
+A setting is within 2 points when the Welch interval of each of the four differences lies inside
+[-2, +2], outside when one lies wholly beyond, and "cannot tell" otherwise. The settled bed depth
+and solids fraction are the disc runs' (a flat floor: the blade stands in the settling bed and takes
+its volume from the solids fraction), the core omega the disc's; wall time (the whole `mixerlab run`
+process, start-up included) and particle-steps/s are each impeller's own.
+
+--out gets accuracy.md (the command, date, machine and tables), pareto.png and points.csv/.json
+(every point row of every sweep, with its factor and impeller). --quick runs the same sweeps on the
+smoke preset with 2 seeds: seconds a job, a check of the machinery, not of the numerics.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
-import math
-import time
-from dataclasses import dataclass
+import datetime
+import importlib.metadata
+import os
+import platform
+import shlex
 from pathlib import Path
 
-import numpy as np
+from .cli import UsageError, resolve_preset
+from .sweep import (GUARD_STOP, SWEEP_DIR, Sweep, check_cluster, load_sweep, plan, points, run_plans, write_table,
+                    write_tables)
 
-from .analysis import angular_velocity_profile, mixing_state
-from .config import Config, ConfigError, apply_override
-from .protocol import COLOUR_CLASSES, colour_labels, measure_bed
-from .scene import Material, Scene
-from .simulator import SimulationError, Simulator
-
-PRESET = Path(__file__).resolve().parent.parent / "presets" / "accuracy.toml"
-
-# factor -> (override key, values, index of the reference (finest) value)
-FACTORS = {
-    "dt/t_c": ("numerics.dt_fraction", [1 / 10, 1 / 20, 1 / 30, 1 / 50], 3),
-    "k_n [N/m]": ("material.stiffness_n_N_m", [300.0, 1000.0, 3000.0, 10000.0], 3),
-    "precision": ("numerics.precision", ["float32", "float64"], 1),
-    "size scale": ("particles.scale", [1.0, 1.5, 2.0], 0),
-    "skin [d]": ("numerics.skin_d", [0.1, 0.2, 0.4], 0),
-}
+FACTORS = ("dt", "kn", "precision", "size", "skin", "damping-t", "damping-n")
+IMPELLERS = ("blade", "disc")
+MIXED = tuple((impeller, colouring) for impeller in IMPELLERS for colouring in ("quadrants", "annuli"))
+WITHIN = 2.0  # points of % mixed
+# (heading, measure, impeller, scale, format) of the table of the other measures
+OTHER = (("bed depth [mm]", "settled_bed_depth_m", "disc", 1e3, "{:.2f}"),
+         ("solids fraction", "settled_solids_fraction", "disc", 1.0, "{:.4f}"),
+         ("disc core omega [rad/s]", "omega_core_rad_s", "disc", 1.0, "{:.2f}"),
+         ("blade M particle-steps/s", "particle_steps_per_s", "blade", 1e-6, "{:.2f}"),
+         ("disc M particle-steps/s", "particle_steps_per_s", "disc", 1e-6, "{:.2f}"))
 
 
-@dataclass
-class Measure:
-    """One setting's results (NaN where the run stopped)."""
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """One factor's sweep for one impeller, and its folder."""
 
     factor: str
-    value: object
-    outcome: str
-    wall_per_sim_s: float = math.nan
-    restitution: float = math.nan
-    bed_depth_m: float = math.nan
-    solids_fraction: float = math.nan
-    blade_quadrants_pct: float = math.nan
-    disc_annuli_pct: float = math.nan
-    disc_omega: np.ndarray | None = None
+    impeller: str
+    sweep: Sweep
+    out: Path
 
 
-def configure(base: Config, factor: str, value) -> Config:
-    """The base config with one factor set (materials both pair kinds; size scale at equal bed depth)."""
-    data = base.to_dict()
-    key = FACTORS[factor][0]
-    if key == "material.stiffness_n_N_m":
-        for kind in ("particle_particle", "particle_wall"):
-            data["material"][kind]["stiffness_n_N_m"] = value
-    elif key == "particles.scale":
-        for k in ("diameter_min_m", "diameter_max_m"):
-            data["particles"][k] *= value
-        for kind in ("particle_particle", "particle_wall"):
-            data["material"][kind]["stiffness_n_N_m"] *= value  # k ~ d keeps impact overlaps / d
-    elif key == "numerics.skin_d":
-        data["numerics"]["skin_m"] = value * data["particles"]["diameter_max_m"]
-    else:
-        apply_override(data, f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}")
-    return Config.from_dict(data, source=f"accuracy {factor}={value}")
+def _mixed(colouring: str) -> str:
+    return f"final_percent_mixed.{colouring}"
 
 
-def impact_restitution(config: Config) -> float:
-    """Measured restitution of a head-on pair at 1 m/s with this config's material and dt fraction."""
-    m = config.material.particle_particle
-    r = 0.5 * config.particles.diameter_min_m
-    scene = Scene.from_arrays([[0, 0, 0], [2 * r * 1.01, 0, 0]], [[0.5, 0, 0], [-0.5, 0, 0]], radii=r,
-                              densities=config.particles.density_kg_m3, floor=False, gravity=(0, 0, 0),
-                              particle_particle=dataclasses.replace(Material.from_config(m), friction=0.0),
-                              dt_fraction=config.numerics.dt_fraction)
-    sim = Simulator(scene, precision=config.numerics.precision)
-    sim.step(int(3 * sim.t_c / sim.dt) + 20)
-    v = sim.frame().v
-    sim.close()
-    return float(v[1, 0] - v[0, 0])
+def factor_file(text: str) -> tuple[str, Path]:
+    """A factor's name and sweep file: a name of FACTORS, or a sweep file's path (named by its stem)."""
+    if text in FACTORS:
+        return text, SWEEP_DIR / f"accuracy-{text}.toml"
+    if text.endswith(".toml"):
+        return Path(text).stem.removeprefix("accuracy-"), Path(text)
+    raise UsageError(f"--factors: '{text}' is not one of {', '.join(FACTORS)} (or a sweep file .toml)")
 
 
-def mixer_run(config: Config, impeller: str, colouring: str, revolutions: float):
-    """Settle, recolour, turn; returns (wall s per simulated s, bed, % mixed, omega(r) or None)."""
-    data = config.to_dict()
-    data["impeller"]["type"] = impeller
-    config = Config.from_dict(data, source="accuracy")
-    sim = Simulator(config)
-    R = config.shell.radius_m
-    start = time.perf_counter()
-    sim.set_rpm(0.0)
-    sim.step(round(config.protocol.settle_s / sim.dt))
-    f = sim.frame()
-    bed = measure_bed(f.x, f.radius, R)
-    labels = colour_labels(colouring, f.x.astype(float), R, bed.depth_m, f.impeller_angle)
-    sim.set_rpm(config.impeller.rpm)
-    turn_s = revolutions * 60.0 / config.impeller.rpm
-    frames = []
-    steps = round(turn_s / sim.dt)
-    for k in range(10):
-        sim.step(steps // 10)
-        if k >= 5:
-            frames.append(sim.frame())
-    wall = (time.perf_counter() - start) / sim.t
-    d = 0.5 * (config.particles.diameter_min_m + config.particles.diameter_max_m)
-    mixed = mixing_state(frames[-1].x.astype(float), labels, 3.5 * d, COLOUR_CLASSES, seed=0).percent_mixed_mean
-    omega = None
-    if impeller == "disc":
-        omega = angular_velocity_profile([fr.x.astype(float) for fr in frames], [fr.v.astype(float) for fr in frames],
-                                         R, n_bins=10)[1]
-    sim.close()
-    return wall, bed, mixed, omega
+def studies(factors: list[str], runs: Path, seeds: int | None, quick: bool) -> list[Study]:
+    """Every (factor, impeller) sweep, with --seeds and --quick applied (the smoke preset, 2 seeds)."""
+    found = [factor_file(text) for text in factors]
+    names = [name for name, _ in found]
+    twice = [name for name in names if names.count(name) > 1]
+    if twice:
+        raise UsageError(f"--factors: two factors share the name '{twice[0]}' (and would share their folders)")
+    out = []
+    for name, path in found:
+        sweep = load_sweep(str(path))
+        if not sweep.reference:
+            raise UsageError(f"{path}: a factor's sweep needs a reference point")
+        change = {"seeds": seeds or (2 if quick else sweep.seeds)}
+        if quick:
+            change["base"] = resolve_preset("smoke").resolve()
+        for impeller in IMPELLERS:
+            fixed = {**sweep.fixed, "impeller.type": impeller}
+            out.append(Study(name, impeller, dataclasses.replace(sweep, fixed=fixed, **change),
+                             runs / f"{name}-{impeller}"))
+    return out
 
 
-def measure(base: Config, factor: str, value, revolutions: float) -> Measure:
-    try:
-        config = configure(base, factor, value)
-        e = impact_restitution(config)
-        wall_b, bed, blade, _ = mixer_run(config, "blade", "quadrants", revolutions)
-        wall_d, _, disc, omega = mixer_run(config, "disc", "annuli", revolutions)
-    except (SimulationError, ConfigError) as exc:
-        return Measure(factor, value, f"stopped: {str(exc)[:80]}")
-    return Measure(factor, value, "ok", 0.5 * (wall_b + wall_d), e, bed.depth_m, bed.solids_fraction, blade, disc, omega)
+# ----- verdicts and cells -----------------------------------------------------------------------
+def verdict(row: dict | None) -> str:
+    """'within', 'outside' or 'cannot tell' of one point row's Welch interval against +-WITHIN."""
+    low, high = (row or {}).get("diff_ci95_low"), (row or {}).get("diff_ci95_high")
+    if low is None or high is None:
+        return "cannot tell"
+    if -WITHIN <= low and high <= WITHIN:
+        return "within"
+    return "outside" if low > WITHIN or high < -WITHIN else "cannot tell"
 
 
-def sweep(base: Config | None = None, factors: list[str] | None = None, revolutions: float = 3.0) -> list[Measure]:
-    base = base or Config.from_toml(PRESET)
-    return [measure(base, f, v, revolutions) for f in factors or list(FACTORS) for v in FACTORS[f][1]]
+def overall(rows: dict[str, dict | None]) -> str:
+    """The setting's verdict over its % mixed rows (label -> row): outside if one is, within if all are."""
+    said = {label: verdict(row) for label, row in rows.items()}
+    for word in ("outside", "cannot tell"):
+        named = [label for label, v in said.items() if v == word]
+        if named:
+            return f"{word}: {', '.join(named)}"
+    return "within"
 
 
-def errors(results: list[Measure], target_e: float) -> list[dict]:
-    """Per setting: time and errors against the reference setting of its factor."""
-    rows = []
-    for factor, (_, values, ref_index) in FACTORS.items():
-        group = [m for m in results if m.factor == factor]
-        if not group:
-            continue
-        ref = next((m for m in group if m.value == values[ref_index]), None)
-        for m in group:
-            ok = ref is not None and m.outcome == "ok" and ref.outcome == "ok"
-            omega_err = math.nan
-            if ok and m.disc_omega is not None and ref.disc_omega is not None:
-                both = np.isfinite(m.disc_omega) & np.isfinite(ref.disc_omega)
-                omega_err = float(np.sqrt(np.mean((m.disc_omega[both] - ref.disc_omega[both]) ** 2))
-                                  / np.mean(np.abs(ref.disc_omega[both])))
-            rows.append({
-                "factor": factor, "value": m.value, "outcome": m.outcome, "reference": m.value == values[ref_index],
-                "wall_per_sim_s": m.wall_per_sim_s,
-                "restitution_error": abs(m.restitution - target_e) / target_e,
-                "bed_depth_error": abs(m.bed_depth_m - ref.bed_depth_m) / ref.bed_depth_m if ok else math.nan,
-                "solids_fraction_error": abs(m.solids_fraction - ref.solids_fraction) if ok else math.nan,
-                "blade_quadrants_pts": m.blade_quadrants_pct - ref.blade_quadrants_pct if ok else math.nan,
-                "disc_annuli_pts": m.disc_annuli_pct - ref.disc_annuli_pct if ok else math.nan,
-                "disc_omega_error": omega_err,
-            })
-    return rows
+def cell(row: dict | None, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
+    """'mean [low, high]' (the t interval) of the reference, 'diff [low, high]' (the Welch interval) of
+    another setting, '-' without numbers."""
+    if row is None:
+        return "-"
+    keys = ("mean", "ci95_low", "ci95_high") if row["reference"] else ("diff", "diff_ci95_low", "diff_ci95_high")
+    fmt = fmt if row["reference"] else fmt.replace("{:", "{:+")
+    values = [row.get(k) for k in keys]
+    if values[0] is None:
+        return "-"
+    if None in values[1:]:
+        return fmt.format(scale * values[0])
+    return "{} [{}, {}]".format(*(fmt.format(scale * v) for v in values))
 
 
-def table(rows: list[dict]) -> str:
-    out = ["| factor | value | outcome | wall s / sim s | restitution err | bed depth err | solids frac err | "
-           "blade quadrants pts | disc annuli pts | disc omega(r) err |", "|---|---|---|---|---|---|---|---|---|---|"]
-    fmt = lambda v, p: "-" if v is None or (isinstance(v, float) and math.isnan(v)) else p.format(v)  # noqa: E731
-    for r in rows:
-        value = f"1/{1 / r['value']:.0f}" if r["factor"] == "dt/t_c" else str(r["value"])
-        out.append(f"| {r['factor']} | {value}{' (ref)' if r['reference'] else ''} | {r['outcome']} | "
-                   f"{fmt(r['wall_per_sim_s'], '{:.1f}')} | {fmt(100 * r['restitution_error'], '{:.2f} %')} | "
-                   f"{fmt(100 * r['bed_depth_error'], '{:.2f} %')} | {fmt(r['solids_fraction_error'], '{:.4f}')} | "
-                   f"{fmt(r['blade_quadrants_pts'], '{:+.1f}')} | {fmt(r['disc_annuli_pts'], '{:+.1f}')} | "
-                   f"{fmt(100 * r['disc_omega_error'], '{:.1f} %')} |")
+def _value(value) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+# ----- the tables ------------------------------------------------------------------------------
+class Points:
+    """The point rows of every study: (factor, impeller, point, measure) -> row."""
+
+    def __init__(self, done: list[tuple[Study, list[dict]]]):
+        self.studies = [study for study, _ in done]
+        self.rows = {}
+        for study, rows in done:
+            keys = list(study.sweep.axes)
+            for row in rows:
+                self.rows[(study.factor, study.impeller, tuple(row[k] for k in keys), row["measure"])] = row
+
+    def get(self, factor: str, impeller: str, point: dict, measure: str) -> dict | None:
+        return self.rows.get((factor, impeller, tuple(point.values()), measure))
+
+    def settings(self) -> list[tuple[str, dict, bool]]:
+        """(factor, point, is the reference) in the order of the factors and their axes."""
+        seen = {}
+        for study in self.studies:
+            seen.setdefault(study.factor, study.sweep)
+        return [(factor, point, point == sweep.reference) for factor, sweep in seen.items()
+                for point in points(sweep)]
+
+
+def _setting(point: dict, reference: bool) -> str:
+    key, value = next(iter(point.items()))
+    more = f" (+{len(point) - 1} zipped)" if len(point) > 1 else ""
+    return f"{key.rsplit('.', 1)[-1]} = {_value(value)}{more}{' **ref**' if reference else ''}"
+
+
+def _stops(p: Points, factor: str, point: dict) -> str:
+    """' (k guard stops, j failed)' of a setting over both impellers, or ''."""
+    rows = [p.get(factor, impeller, point, "wall_s") or {} for impeller in IMPELLERS]
+    stops, failed = sum(r.get("guard_stops", 0) for r in rows), sum(r.get("failed", 0) for r in rows)
+    said = [f"{stops} guard stops"] * bool(stops) + [f"{failed} failed"] * bool(failed)
+    return f" ({', '.join(said)})" if said else ""
+
+
+def mixed_table(p: Points) -> str:
+    """The settings against their reference on % mixed, with the verdict."""
+    heads = [f"{impeller} {colouring}" for impeller, colouring in MIXED]
+    out = ["| factor | setting | wall s a job, blade / disc | " + " | ".join(heads) + " | within 2 points? |",
+           "|---|---|---|" + "---|" * len(heads) + "---|"]
+    for factor, point, reference in p.settings():
+        walls = [p.get(factor, impeller, point, "wall_s") for impeller in IMPELLERS]
+        wall = " / ".join("-" if w is None or w["mean"] is None else f"{w['mean']:.0f}" for w in walls)
+        rows = {head: p.get(factor, impeller, point, _mixed(colouring))
+                for head, (impeller, colouring) in zip(heads, MIXED)}
+        cells = [cell(row) for row in rows.values()]
+        out.append(f"| {factor} | {_setting(point, reference)}{_stops(p, factor, point)} | {wall} | "
+                   + " | ".join(cells) + f" | {'(reference)' if reference else overall(rows)} |")
     return "\n".join(out)
 
 
-def pareto(rows: list[dict], path: Path) -> None:
+def other_table(p: Points) -> str:
+    """The settled bed, the disc's core omega and the speed against their reference."""
+    out = ["| factor | setting | " + " | ".join(head for head, *_ in OTHER) + " |",
+           "|---|---|" + "---|" * len(OTHER)]
+    for factor, point, reference in p.settings():
+        cells = [cell(p.get(factor, impeller, point, measure), scale, fmt)
+                 for _, measure, impeller, scale, fmt in OTHER]
+        out.append(f"| {factor} | {_setting(point, reference)} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def _magnitude(row: dict) -> tuple[float, float, float] | None:
+    """|diff| and the interval of |diff| that the Welch interval of diff gives (from 0 when it straddles 0)."""
+    d, low, high = row.get("diff"), row.get("diff_ci95_low"), row.get("diff_ci95_high")
+    if d is None or low is None or high is None:
+        return None
+    if low >= 0 or high <= 0:
+        return abs(d), min(abs(low), abs(high)), max(abs(low), abs(high))
+    return abs(d), 0.0, max(-low, high)
+
+
+def pareto(p: Points, path: Path) -> None:
+    """Wall time a job against |% mixed - reference|, with the 95 % intervals, a panel per impeller and
+    colouring, a colour per factor; the references sit at 0 (open markers)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import ScalarFormatter
 
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for factor in FACTORS:
-        pts = [(r["wall_per_sim_s"], abs(r["blade_quadrants_pts"])) for r in rows
-               if r["factor"] == factor and not r["reference"] and r["outcome"] == "ok"]
-        if pts:
-            ax.plot(*zip(*pts), "o", label=factor)
-    ax.axhline(2.0, ls="--", color="0.5", label="2 points")
-    ax.set_xlabel("wall time per simulated second [s]")
-    ax.set_ylabel("|% mixed - reference| (blade quadrants) [points]")
-    ax.set_xscale("log")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5), sharex=True)
+    colours = dict(zip(dict.fromkeys(f for f, _, _ in p.settings()), plt.get_cmap("tab10").colors))
+    for ax, (impeller, colouring) in zip(axes.flat, MIXED):
+        for factor, point, reference in p.settings():
+            wall, mixed = p.get(factor, impeller, point, "wall_s"), p.get(factor, impeller, point, _mixed(colouring))
+            if wall is None or wall["mean"] is None or mixed is None:
+                continue
+            x = wall["mean"]
+            xerr = [[x - wall["ci95_low"]], [wall["ci95_high"] - x]] if wall["ci95_low"] is not None else None
+            if reference:
+                ax.errorbar(x, 0.0, xerr=xerr, fmt="o", mfc="none", color=colours[factor], capsize=2)
+            elif (m := _magnitude(mixed)) is not None:
+                ax.errorbar(x, m[0], xerr=xerr, yerr=[[m[0] - m[1]], [m[2] - m[0]]], fmt="o", color=colours[factor],
+                            capsize=2)
+        ax.axhline(WITHIN, ls="--", color="0.5", lw=1)
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(ScalarFormatter())
+        ax.set_title(f"{impeller} by {colouring}", fontsize=10)
+        ax.set_ylabel("|% mixed - reference| [points]")
+    for ax in axes[1]:
+        ax.set_xlabel("wall time a job [s] (mean, 95 % interval)")
+    handles = [Line2D([], [], marker="o", ls="", color=c, label=f) for f, c in colours.items()]
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8,
+               title="factor (open markers at 0: its reference; dashed: 2 points)", title_fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
+# ----- the command -------------------------------------------------------------------------------
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--factors", nargs="+", metavar="FACTOR", default=list(FACTORS),
+                   help=f"factors to sweep: of {', '.join(FACTORS)}, or sweep files (.toml; default: all)")
+    p.add_argument("--seeds", type=int, metavar="N",
+                   help="seeds a point, at least 2 (default: the sweep files' 5; 2 with --quick)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786 "
+                   "(default: a local cluster of --workers processes)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the local cluster (default: one a core)")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="report folder (default docs/accuracy; with --quick sweeps/accuracy-quick/report)")
+    p.add_argument("--runs", type=Path, metavar="DIR",
+                   help="the sweeps' folders (default sweeps/accuracy; with --quick sweeps/accuracy-quick)")
+    p.add_argument("--quick", action="store_true",
+                   help="the same sweeps on the smoke preset with 2 seeds: seconds a job, a check of the machinery")
 
 
-def report(out: Path, factors: list[str] | None = None, revolutions: float = 2.0) -> str:
-    """Run the sweep; write accuracy.json and pareto.png into out/; return the Markdown table."""
-    import json
+def machine() -> str:
+    """This machine in words: CPU, cores, memory, Python and Taichi."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+        memory = f", {os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB"
+    except (OSError, ValueError, AttributeError):
+        cpu, memory = "", ""
+    return (f"{platform.machine()} {cpu or platform.processor()}, {os.cpu_count()} cores{memory}, "
+            f"Python {platform.python_version()}, Taichi {importlib.metadata.version('taichi')}")
 
-    base = Config.from_toml(PRESET)
-    rows = errors(sweep(base, factors, revolutions), base.material.particle_particle.restitution)
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The command as given (the options that were set)."""
+    words = ["mixerlab", "bench", "accuracy"] + ["--quick"] * args.quick
+    words += ["--factors", *args.factors] if args.factors != list(FACTORS) else []
+    for option in ("seeds", "workers", "scheduler", "out", "runs"):
+        if getattr(args, option) is not None:
+            words += [f"--{option}", str(getattr(args, option))]
+    return shlex.join(words)
+
+
+def command(args: argparse.Namespace) -> int:
+    """Run (or reuse) every factor's sweeps on one cluster, then write the report."""
+    check_cluster(args.scheduler, args.workers)
+    if args.seeds is not None and args.seeds < 2:
+        raise UsageError(f"--seeds {args.seeds}: at least 2 (an interval needs 2 values a point)")
+    quick = Path("sweeps") / "accuracy-quick"
+    runs = (args.runs or (quick if args.quick else Path("sweeps") / "accuracy")).resolve()
+    out = args.out or (quick / "report" if args.quick else Path("docs") / "accuracy")
+    todo = studies(args.factors, runs, args.seeds, args.quick)
+    plans = [plan(s.sweep, s.out) for s in todo]
+    load, started = os.getloadavg()[0], datetime.datetime.now(datetime.timezone.utc)
+    records, ran = run_plans(plans, args.scheduler, args.workers)
+    done = [(s, write_tables(s.sweep, s.out, r)) for s, r in zip(todo, records)]
+    p = Points(done)
+    everything = [r for rs in records for r in rs]
+    tally = {o: sum(r["outcome"] == o for r in everything) for o in ("ok", GUARD_STOP, "failed")}
+    counts = (f"{len(everything)} jobs ({ran} run now, {len(everything) - ran} finished before): {tally['ok']} ok, "
+              f"{tally[GUARD_STOP]} guard stops, {tally['failed']} failed")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "accuracy.json").write_text(json.dumps(rows, indent=1, default=float))
-    pareto(rows, out / "pareto.png")
-    return table(rows)
+    write_table(out / "points", [{"factor": s.factor, "impeller": s.impeller, **row}
+                                 for s, rows in done for row in rows])
+    pareto(p, out / "pareto.png")
+    table = mixed_table(p)
+    where = f"the Dask cluster at {args.scheduler}" if args.scheduler else f"this machine ({machine()})"
+    text = [
+        "# Speed against error: seed ensembles", "",
+        f"`{_command_line(args)}`: started {started:%Y-%m-%d %H:%M} UTC, finished "
+        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, jobs on {where}, load average "
+        f"{load:.1f} at the start and {os.getloadavg()[0]:.1f} at the end.", "",
+        f"{counts}. Base preset {', '.join(sorted({f'`{Path(s.sweep.base).name}`' for s in todo}))}, "
+        f"{'/'.join(sorted({str(s.sweep.seeds) for s in todo}))} seeds a point; each "
+        f"factor's sweep (`presets/sweeps/accuracy-NAME.toml` or the file named) run with the blade and with the "
+        f"disc; the sweeps' folders (runs, results and points tables) are in `{runs}`.", "",
+        "## Settings within 2 points of the reference at 95 % confidence", "",
+        "% mixed at the end of the run: the reference's mean [95 % t interval], the others' difference from it "
+        "[95 % Welch interval]. Within: every interval inside [-2, +2]; outside: one wholly beyond; cannot tell: "
+        "an interval straddles -2 or +2. Wall time: the mean `mixerlab run` process a job, start-up included.", "",
+        table, "", "## The other measures", "",
+        "The settled bed (disc runs), the disc's core omega and the speed: the reference's mean and the others' "
+        "difference from it, each with its 95 % interval.", "",
+        other_table(p), "", "![wall time against |% mixed - reference|](pareto.png)", "",
+        "Every measure of every point (n, mean, sd, t interval, Welch difference): `points.csv`, `points.json`.", ""]
+    (out / "accuracy.md").write_text("\n".join(text))
+    print(table)
+    print(f"{counts}; wrote {out}/accuracy.md, pareto.png, points.csv and points.json")
+    return 1 if tally["failed"] else 0

@@ -110,20 +110,16 @@ def serve_command(args: argparse.Namespace) -> int:
 
 
 def _add_bench(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=("accuracy",), help="accuracy: the speed-against-error sweep")
-    p.add_argument("--factors", nargs="+", default=None, help="subset of the swept factors")
-    p.add_argument("--revolutions", type=float, default=2.0)
-    p.add_argument("--out", type=Path, default=Path("docs/accuracy"))
+    from .accuracy import add_arguments
+
+    p.add_argument("what", choices=("accuracy",), help="accuracy: speed against error over seed ensembles on Dask")
+    add_arguments(p)
 
 
 def bench_command(args: argparse.Namespace) -> int:
-    from .accuracy import FACTORS, report
+    from .accuracy import command
 
-    unknown = [f for f in args.factors or [] if f not in FACTORS]
-    if unknown:
-        raise UsageError(f"--factors: '{unknown[0]}' is not one of {', '.join(FACTORS)}")
-    print(report(args.out, args.factors, args.revolutions))
-    return 0
+    return command(args)
 
 
 SUBCOMMANDS = {

@@ -351,20 +351,41 @@ def dashboard(client) -> str:
 
 
 def execute(client, jobs: list[Job]) -> list[dict]:
-    """Run the jobs on the client's cluster, with a progress bar; their records as they finish."""
+    """Run the jobs on the client's cluster, with a progress bar; their records, in the jobs' order."""
     from dask.distributed import as_completed
     from tqdm import tqdm
 
-    futures = {client.submit(run_job, job, pure=False): job for job in jobs}
-    records = []
+    futures = {client.submit(run_job, job, pure=False): i for i, job in enumerate(jobs)}
+    records = [{}] * len(jobs)
     for future in tqdm(as_completed(futures), total=len(futures), unit="job", desc="sweep", file=sys.stderr,
                        dynamic_ncols=True):
+        i = futures[future]
         try:
-            records.append(future.result())
+            records[i] = future.result()
         except Exception as exc:  # the task could not run (a worker died, or the job cannot be unpickled there)
-            why = f"{type(exc).__name__}: {exc}"
-            records.append({**futures[future].settings(), "outcome": "failed", "diagnosis": why})
+            records[i] = {**jobs[i].settings(), "outcome": "failed", "diagnosis": f"{type(exc).__name__}: {exc}"}
     return records
+
+
+def check_cluster(scheduler: str | None, workers: int | None) -> None:
+    """--scheduler and --workers: one or the other, and at least one worker."""
+    if scheduler and workers is not None:
+        raise UsageError("--workers sizes the local cluster; with --scheduler the cluster's own workers run the jobs")
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers {workers}: must be at least 1")
+
+
+def run_plans(plans: list[list[Job]], scheduler: str | None, workers: int | None) -> tuple[list[list[dict]], int]:
+    """The records of several planned sweeps, each in its jobs' order, and how many jobs ran now: the
+    unfinished jobs of all of them run together on one Dask cluster, finished ones are read back."""
+    done = [[finished(job) for job in jobs] for jobs in plans]
+    todo = [job for jobs, records in zip(plans, done) for job, record in zip(jobs, records) if record is None]
+    if todo:
+        with _client(scheduler, min(workers or os.cpu_count() or 1, len(todo))) as client:
+            print(f"mixerlab sweep: Dask dashboard: {dashboard(client)}", file=sys.stderr)
+            fresh = iter(execute(client, todo))
+        done = [[record or next(fresh) for record in records] for records in done]
+    return done, len(todo)
 
 
 # ----- the tables ------------------------------------------------------------------------------
@@ -409,6 +430,15 @@ def point_rows(sweep: Sweep, records: list[dict]) -> list[dict]:
     return rows
 
 
+def write_tables(sweep: Sweep, out: Path, records: list[dict]) -> list[dict]:
+    """DIR/results.csv and .json (the records) and DIR/points.csv and .json; returns the point rows."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_table(out / "results", records)
+    rows = point_rows(sweep, records)
+    write_table(out / "points", rows)
+    return rows
+
+
 def write_table(stem: Path, rows: list[dict]) -> None:
     """stem.csv (columns in order of appearance, blank where a row has none) and stem.json."""
     columns = list(dict.fromkeys(k for row in rows for k in row))
@@ -432,27 +462,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def command(args: argparse.Namespace) -> int:
     """`mixerlab sweep`: check everything, run the unfinished jobs on Dask, write the tables."""
-    if args.scheduler and args.workers is not None:
-        raise UsageError("--workers sizes the local cluster; with --scheduler the cluster's own workers run the jobs")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers {args.workers}: must be at least 1")
+    check_cluster(args.scheduler, args.workers)
     sweep = load_sweep(args.sweep)
     out = (args.out or Path("sweeps") / sweep.path.stem).resolve()
     jobs = plan(sweep, out)
-    before = {job.name: record for job in jobs if (record := finished(job))}
-    todo = [job for job in jobs if job.name not in before]
-    records = list(before.values())
-    if todo:
-        with _client(args.scheduler, min(args.workers or os.cpu_count() or 1, len(todo))) as client:
-            print(f"mixerlab sweep: Dask dashboard: {dashboard(client)}", file=sys.stderr)
-            records += execute(client, todo)
-    order = {job.name: i for i, job in enumerate(jobs)}
-    records.sort(key=lambda r: order[r["job"]])
-    out.mkdir(parents=True, exist_ok=True)
-    write_table(out / "results", records)
-    write_table(out / "points", point_rows(sweep, records))
+    (records,), ran = run_plans([jobs], args.scheduler, args.workers)
+    write_tables(sweep, out, records)
     tally = {o: sum(r["outcome"] == o for r in records) for o in ("ok", GUARD_STOP, "failed")}
-    print(f"{len(jobs)} jobs ({len(todo)} run now, {len(before)} finished before): {tally['ok']} ok, "
+    print(f"{len(jobs)} jobs ({ran} run now, {len(jobs) - ran} finished before): {tally['ok']} ok, "
           f"{tally[GUARD_STOP]} guard stops, {tally['failed']} failed; wrote {out}/results.csv, results.json, "
           f"points.csv and points.json")
     for record in records:
