@@ -103,7 +103,8 @@ def status_markdown(st: dict) -> str:
         f" · frames/s {st['publish_fps']:.1f}",
         f"max overlap/d **{100 * st['max_overlap']:.2f} %** · kinetic energy **{st['kinetic_energy_J']:.3g} J**",
         f"% mixed since recolour ({st['revolutions_since_recolour']:.2f} rev): quadrants "
-        f"**{_fmt(st['percent_mixed_quadrants'])}** · annuli **{_fmt(st['percent_mixed_annuli'])}**",
+        f"**{_fmt(st['percent_mixed_quadrants'])}** · annuli **{_fmt(st['percent_mixed_annuli'])}**"
+        f" · torque **{_fmt(1e3 * st['impeller_torque_Nm'])} mN m**",
         f"dt = {1e6 * st['dt']:.2f} µs = {st['dt_fraction']:.3g} t_c",
     ]
     if st.get("warning"):

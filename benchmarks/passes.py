@@ -46,7 +46,7 @@ def reverse_only(s: ti.template()):
 @ti.kernel
 def walls_only(m: ti.template(), s: ti.template(), dt: float, spin: float, cos_a: float, sin_a: float):
     for i in range(s.x.shape[0]):
-        f, t, worst, power = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
+        f, t, worst, power, moment = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
         s.force[i] += f
         s.torque[i] += t
 

@@ -12,7 +12,7 @@ import taichi as ti
 from . import status as st
 from .contacts import pair_sum, reverse_sum
 from .integrate import advance
-from .walls import wall_sum
+from .walls import NONE, wall_sum
 
 
 @ti.func
@@ -29,14 +29,17 @@ def _pairs_of(i, m: ti.template(), s: ti.template(), cur, dt):
 @ti.func
 def _finish_forces(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
     """Second pass: add the pairs where particle i is the partner, and the walls; torque from n x f;
-    the impeller work (float64, a diagnostic) into s."""
+    the impeller's work on i and its torque times dt (float64, diagnostics) into s.work, s.angular_impulse."""
     f, c = reverse_sum(i, s)
-    f_w, t_w, worst, power = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
+    f_w, t_w, worst, power, moment = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
     s.force[i] += f + f_w
     s.torque[i] = t_w - m.radius[i] * (s.torque[i] + c)
     _record(i, m, s, worst)
-    if power != 0.0:
-        s.work[i] += ti.cast(power * dt, ti.f64)
+    if ti.static(m.walls.impeller != NONE):
+        if power != 0.0:
+            s.work[i] += ti.cast(power * dt, ti.f64)
+        if moment != 0.0:
+            s.angular_impulse[i] += ti.cast(moment * dt, ti.f64)
 
 
 @ti.func

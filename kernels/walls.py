@@ -83,8 +83,11 @@ def blade_contact(p, r, c, s, lo, tip, half_thick, z0, z1):
 
 @ti.func
 def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
-    """(force [N], torque [N m], largest overlap / (2 r), power of the impeller [W]) of particle i
-    from the walls of m, with the impeller at the angle whose cosine and sine are cos_a, sin_a.
+    """(force [N], torque [N m], largest overlap / (2 r), power of the impeller [W], impeller torque
+    [N m]) of particle i from the walls of m, with the impeller at the angle whose cosine and sine
+    are cos_a, sin_a. The impeller torque is (q x f)_z over the impeller's contacts, q the contact
+    point on the impeller (for the disc the particle's projection on the floor) and f the force on
+    the particle: what the motor supplies to turn the impeller against this particle (also at rest).
     Bit `slot` of s.wall_touch[i] is set when that wall touched at the last pass."""
     pw = m.pw[None]
     k_n, b_n, k_t, b_t, mu = pw[0], pw[1], pw[2], pw[3], pw[4]
@@ -96,6 +99,7 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
     t_i = ti.Vector([0.0, 0.0, 0.0])
     worst = 0.0
     power = 0.0
+    moment = 0.0
     was = 0
     now = 0
     if ti.static(m.friction):
@@ -105,11 +109,13 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
             delta = 0.0
             n = ti.Vector([0.0, 0.0, 1.0])
             wall_v = ti.Vector([0.0, 0.0, 0.0])
+            arm = ti.Vector([0.0, 0.0])  # (x, y) of the contact point on the impeller [m]
             if ti.static(slot == 0):
                 delta = r - p[2]
                 if ti.static(m.walls.impeller == DISC):
                     if p[0] * p[0] + p[1] * p[1] < geo[DISC_RADIUS] * geo[DISC_RADIUS]:
                         wall_v = spin * ti.Vector([-p[1], p[0], 0.0])
+                        arm = ti.Vector([p[0], p[1]])
             if ti.static(slot == 1):
                 rxy = ti.sqrt(p[0] * p[0] + p[1] * p[1])
                 delta = rxy + r - geo[SHELL_RADIUS]
@@ -125,6 +131,7 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
                 delta, n, point = blade_contact(p, r, c, sn, geo[BLADE_LO], geo[BLADE_TIP], geo[BLADE_HALF_THICK],
                                                 geo[BLADE_Z0], geo[BLADE_Z1])
                 wall_v = spin * ti.Vector([-point[1], point[0], 0.0])
+                arm = ti.Vector([point[0], point[1]])
             if delta > 0:
                 v_rel = s.v[i] - r * s.omega[i].cross(n) - wall_v
                 h = ti.Vector([0.0, 0.0, 0.0])
@@ -139,9 +146,11 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
                 worst = ti.max(worst, delta / (2.0 * r))
                 if ti.static(m.walls.impeller != NONE):
                     power += f.dot(wall_v)
+                if ti.static(slot >= 3 or (slot == 0 and m.walls.impeller == DISC)):
+                    moment += arm[0] * f[1] - arm[1] * f[0]
             elif ti.static(m.friction):
                 if (was >> slot) & 1:
                     s.xi_wall[i, slot] = ti.Vector([0.0, 0.0, 0.0])
     if ti.static(m.friction):
         s.wall_touch[i] = now
-    return f_i, t_i, worst, power
+    return f_i, t_i, worst, power, moment

@@ -218,6 +218,7 @@ class Controller:
         self._geometry_id = 0
         self._frame_cache = None
         self._chunk_steps = 10
+        self._load = (0.0, 0.0)      # impeller torque [N m] and power [W], means over the last chunk
         self._step_wall = None       # EMA of wall seconds per step
         self._rate = _Rate()
         self._last_publish = 0.0
@@ -688,6 +689,7 @@ class Controller:
             self._publish(force=True)
             return
         wall = time.perf_counter() - start
+        self._load = sim.take_impeller_means()
         self.chunks += 1
         self._t += n * sim.dt
         self._revs += spin * n * sim.dt / (2 * math.pi)
@@ -776,6 +778,7 @@ class Controller:
             "dt": sim.dt, "dt_fraction": self.dt_fraction, "chunk_steps": self._chunk_steps,
             "percent_mixed_quadrants": q[-1] if q else float("nan"),
             "percent_mixed_annuli": a[-1] if a else float("nan"),
+            "impeller_torque_Nm": self._load[0], "impeller_power_W": self._load[1],
             "warning": warning, "timings": dict(self.timings), "chunks": self.chunks,
         }
 

@@ -1,4 +1,5 @@
-"""PNG figures in the layout of the paper's Figures 4, 7, 8 and 9 and its Table 1 (matplotlib, Agg)."""
+"""PNG figures in the layout of the paper's Figures 4, 7, 8 and 9 and its Table 1, and the impeller
+torque against time (matplotlib, Agg)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -80,6 +81,19 @@ def omega_figure(a: RunAnalysis, path: Path) -> Path:
     return _finish(fig, ax, "r / R", r"$\omega$ [rad/s]", f"{a.impeller}: angular velocity profile", path, a)
 
 
+def torque_figure(a: RunAnalysis, path: Path) -> Path:
+    """The impeller torque against time (each frame's mean over the interval before it), with the
+    recolour and the run-stage mean marked."""
+    load = a.load
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    ax.step(load.t, load.torque, where="pre", color="k", lw=1, label="torque (mean over each frame interval)")
+    ax.axvline(load.recolour_s, ls=":", color="0.4", label="recolour")
+    ax.hlines(load.mean_torque, load.recolour_s, load.t[-1], colors="#d62728", linestyles="--",
+              label=f"run-stage mean {load.mean_torque:.3g} N m ({load.mean_power:.3g} W)")
+    ax.axhline(0, color="0.6", lw=0.8)
+    return _finish(fig, ax, "time [s]", "impeller torque [N m]", f"{a.impeller}: impeller torque", path, a)
+
+
 def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
     """Table 1: % mixed after 13 revolutions, ours beside the paper's."""
     labels, ours, paper = [], [], []
@@ -141,8 +155,11 @@ def run_figures(a: RunAnalysis, out: Path) -> dict[str, Path]:
     """All per-run figures into out/, named <run>-<figure>.png."""
     out.mkdir(parents=True, exist_ok=True)
     stem = a.name
-    return {"Figure 7 (CoV)": cov_figure(a, out / f"{stem}-cov.png"),
-            "Figure 8 (mixing rate)": rate_figure(a, out / f"{stem}-rate.png"),
-            "Figure 9 (centroids)": centroid_figure(a, out / f"{stem}-centroids.png"),
-            "Figure 4 (omega(r))": omega_figure(a, out / f"{stem}-omega.png"),
-            "Figures 2 and 5 (one quadrant by height)": snapshot_figure(a, out / f"{stem}-snapshots.png")}
+    figures = {"Figure 7 (CoV)": cov_figure(a, out / f"{stem}-cov.png"),
+               "Figure 8 (mixing rate)": rate_figure(a, out / f"{stem}-rate.png"),
+               "Figure 9 (centroids)": centroid_figure(a, out / f"{stem}-centroids.png"),
+               "Figure 4 (omega(r))": omega_figure(a, out / f"{stem}-omega.png"),
+               "Figures 2 and 5 (one quadrant by height)": snapshot_figure(a, out / f"{stem}-snapshots.png")}
+    if a.load is not None:  # run files written before the torque was recorded have none
+        figures["Impeller torque"] = torque_figure(a, out / f"{stem}-torque.png")
+    return figures

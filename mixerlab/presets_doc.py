@@ -113,7 +113,9 @@ steps through the stages below; a frame's `stage` observable is the index in
   annuli; 4 equal layers of the measured bed). **run**: `protocol.run_s` more.
 - Frames at step 0, every `output.frame_interval_s` and at each stage boundary, with the
   observables {', '.join(f'`{name}`' for name in OBSERVABLES)}
-  (energy [J], overlap over contact diameter, touching pairs, stage index, [m], fraction).
+  (energy [J], overlap over contact diameter, touching pairs, stage index, [m], fraction, and the
+  impeller's torque about +z [N m] and power [W] as means since the previous frame: the torque the
+  motor supplies against the particles, positive when they resist an impeller turning at +rpm).
 - **Bed depth**: the height at which the solids fraction of horizontal slabs (a quarter diameter
   thick, over the whole cross-section, smoothed over one diameter) falls to half its bulk value;
   **solids fraction**: the mean of that profile from one diameter above the floor to two below

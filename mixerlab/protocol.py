@@ -25,7 +25,8 @@ from .simulator import Simulator
 
 STAGES = ("fill", "settle", "spinup", "recolour", "run")
 FILL, SETTLE, SPINUP, RECOLOUR, RUN = range(len(STAGES))
-OBSERVABLES = ("kinetic_energy_J", "max_overlap", "contacts", "stage", "bed_depth_m", "solids_fraction")
+OBSERVABLES = ("kinetic_energy_J", "max_overlap", "contacts", "stage", "bed_depth_m", "solids_fraction",
+               "impeller_torque_Nm", "impeller_power_W")
 COLOUR_CLASSES = 4
 
 
@@ -216,9 +217,16 @@ class Protocol:
                                           depth, frame.impeller_angle))
 
     def observables(self, frame: Frame) -> dict[str, float]:
-        """The per-frame observables (OBSERVABLES) of the current state, which `frame` shows."""
+        """The per-frame observables (OBSERVABLES) of the current state, which `frame` shows.
+
+        impeller_torque_Nm [N m] and impeller_power_W [W] are means over the interval since the
+        previous frame (Simulator.take_impeller_means): the torque about +z the motor supplies
+        against the particles, positive when they resist an impeller turning at +rpm; 0 at step 0
+        and without an impeller."""
         diag = self.sim.diagnostics()
+        torque, power = self.sim.take_impeller_means()
         bed = measure_bed(frame.x, frame.radius, self.config.shell.radius_m)
         return {"kinetic_energy_J": diag["kinetic_energy"], "max_overlap": diag["max_overlap"],
                 "contacts": float(diag["contacts"]), "stage": float(self.schedule.stage(frame.step)),
-                "bed_depth_m": bed.depth_m, "solids_fraction": bed.solids_fraction}
+                "bed_depth_m": bed.depth_m, "solids_fraction": bed.solids_fraction,
+                "impeller_torque_Nm": torque, "impeller_power_W": power}

@@ -27,7 +27,7 @@ from .analysis import (
 )
 from .config import Config
 from .io import read_run
-from .protocol import COLOUR_CLASSES, RECOLOUR, SETTLE, colour_labels, measure_bed
+from .protocol import COLOUR_CLASSES, RECOLOUR, RUN, SETTLE, colour_labels, measure_bed
 
 COLOURINGS = ("quadrants", "annuli")
 PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
@@ -53,6 +53,21 @@ class ColouringSeries:
     percent_per_class: np.ndarray
     lacey: np.ndarray
     rate_per_revolution: np.ndarray
+
+
+@dataclass
+class ImpellerLoad:
+    """The impeller's torque about +z [N m] (what the motor supplies against the particles) and
+    power [W] at each frame, as the run file holds them (means over the interval ending at the
+    frame), against the frame time t [s from the start]; recolour_s [s from the start] where the
+    run stage begins, and the means over the run stage (weighted by the frame intervals)."""
+
+    t: np.ndarray
+    torque: np.ndarray
+    power: np.ndarray
+    recolour_s: float
+    mean_torque: float
+    mean_power: float
 
 
 @dataclass
@@ -82,6 +97,7 @@ class RunAnalysis:
     quadrant_labels: np.ndarray | None = None  # (N,) each particle's quadrant, 0..3, set at the recolour
     settled_bed: tuple[float, float] = (math.nan, math.nan)  # depth [m], solids fraction at the end of settling
     cell_diameters: float = 3.5       # the CoV grid's cell size in mean particle diameters
+    load: ImpellerLoad | None = None  # None when the run file has no impeller torque
 
     @property
     def complete(self) -> bool:
@@ -135,6 +151,8 @@ class RunAnalysis:
                                         for c, s in self.series.items()},
             "oscillation": {k: {"hz": f, "amplitude": a, "impeller_multiple": as_impeller_multiple(f, self.rpm)}
                             for k, (f, a) in self.oscillation.items()},
+            "mean_torque_run_Nm": self.load.mean_torque if self.load else math.nan,
+            "mean_power_run_W": self.load.mean_power if self.load else math.nan,
         }
 
 
@@ -174,6 +192,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.path, analysis.recolour_frame, analysis.quadrant_labels = str(path), start, labels["quadrants"]
     analysis.settled_bed = _settled_bed(run)
     analysis.cell_diameters = cell_diameters
+    analysis.load = _impeller_load(run, start)
     return analysis
 
 
@@ -210,6 +229,22 @@ def _settled_bed(run) -> tuple[float, float]:
         return math.nan, math.nan
     k = int(settled[-1])
     return float(run.observables["bed_depth_m"][k]), float(run.observables["solids_fraction"][k])
+
+
+def _impeller_load(run, recolour: int) -> ImpellerLoad | None:
+    """The torque and power series of the run file and their run-stage means (None without them)."""
+    obs = run.observables
+    if "impeller_torque_Nm" not in obs:
+        return None
+    t, torque, power = run.times, obs["impeller_torque_Nm"], obs["impeller_power_W"]
+    k = np.flatnonzero(np.asarray(obs["stage"]) == RUN)
+    k = k[k > 0]
+    span = t[k] - t[k - 1]  # each frame's value is the mean over the interval since the frame before
+
+    def mean(y: np.ndarray) -> float:
+        return float(np.sum(y[k] * span) / np.sum(span)) if len(k) else math.nan
+
+    return ImpellerLoad(t, torque, power, float(t[recolour]), mean(torque), mean(power))
 
 
 def _recolour_frame(run) -> int | None:

@@ -44,6 +44,9 @@ def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
               f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
               f"{s['omega_core_over_impeller']:.2f} of the impeller's {s['impeller_omega_rad_s']:.2f} rad/s; "
               f"Knight's omega_D = {s['knight_omega_rad_s']:.2f} rad/s"]
+    if a.load is not None:
+        lines.append(f"- impeller over the run stage (after the recolour): mean torque {s['mean_torque_run_Nm']:.3g} N m "
+                     f"(what the motor supplies against the bed), mean power {s['mean_power_run_W']:.3g} W")
     for name, osc in s["oscillation"].items():
         lines.append(f"- dominant oscillation of the {name.replace('_', ' ')}: {osc['hz']:.2f} Hz = "
                      f"{osc['impeller_multiple']:.2f} x the impeller frequency (paper, blade: {PAPER_OSCILLATION_HZ} Hz)")

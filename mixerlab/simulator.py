@@ -84,7 +84,8 @@ class State:
     build; status (STATUS_SIZE,) int32. Per particle, so that no two threads write one
     place: touching (N,) pairs in its row touching at the last pass; worst (N,) largest overlap /
     contact diameter since the host last took it; work (N,) float64 work the impeller did on it [J]
-    since the host last took it."""
+    and angular_impulse (N,) float64 the impeller torque of its contacts (kernels/walls.py) summed
+    times dt [N m s], both since the host last took them."""
 
     def __init__(self, fb: ti.FieldsBuilder, n: int, slots: int, wall_slots: int, cells: int, friction: bool, fp):
         for name in ("x", "v", "omega", "force", "torque", "x_ref"):
@@ -111,6 +112,7 @@ class State:
         self.old_slot = _field(fb, ti.i32, (n,))
         self.worst = _field(fb, fp, (n,))
         self.work = _field(fb, ti.f64, (n,))
+        self.angular_impulse = _field(fb, ti.f64, (n,))
         self.slots = slots
 
 
@@ -178,6 +180,7 @@ class Simulator:
         self._wall_steps = 0
         self._work_taken = 0.0  # [J] and the overlap maximum the per-particle fields were reset from
         self._overlap_taken = 0.0
+        self._means_step = 0  # the step of the last take_impeller_means
         self._old_slots = None  # after a reorder, until the next build: each slot's number in the lists
         self._grid(scene)
         self._allocate(scene.max_neighbours or neighbour_slots(float(scene.radius.min()), float(scene.radius.max()), scene.skin))
@@ -190,7 +193,7 @@ class Simulator:
     def _refuse_overlapping_start(self) -> None:
         """A start overlapping beyond the overlap guard (with a particle or a wall) would explode,
         since the springs release the stored energy at once: refuse it. The probing force pass
-        leaves no trace (history, work and flags are cleared)."""
+        leaves no trace (history, work, angular impulse and flags are cleared)."""
         s = self.state
         self._force_pass()
         worst = self._take_max_overlap()
@@ -198,6 +201,7 @@ class Simulator:
         for history in (s.xi, s.xi_wall):
             history.fill(0)
         s.work.fill(0)
+        s.angular_impulse.fill(0)
         s.status[st.FLAGS] = 0
         s.status[st.PARTICLE] = st.NO_PARTICLE
         if worst > self.scene.overlap_limit:
@@ -299,7 +303,7 @@ class Simulator:
         perm = np.lexsort((self._ids, key))
         if np.array_equal(perm, np.arange(len(perm))):
             return
-        for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work"):
+        for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work", "angular_impulse"):
             field = getattr(s, name)
             if field.shape[0] == len(perm):
                 field.from_numpy(field.to_numpy()[perm])
@@ -310,8 +314,9 @@ class Simulator:
 
     def _state_arrays(self) -> dict:
         s = self.state
-        arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall")}
-        arrays["impeller_work"] = np.array(self._impeller_work())
+        arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall",
+                                                                 "work", "angular_impulse")}
+        arrays["impeller_work"] = np.array(self._work_taken)
         arrays["max_overlap"] = np.array(self._max_overlap())
         return arrays
 
@@ -321,7 +326,11 @@ class Simulator:
             getattr(s, name).from_numpy(saved[name])
         self._work_taken = float(saved.get("impeller_work", 0.0))
         self._overlap_taken = float(saved.get("max_overlap", 0.0))
-        s.work.fill(0)
+        for name in ("work", "angular_impulse"):  # absent from states saved before the torque was kept
+            if name in saved:
+                getattr(s, name).from_numpy(saved[name])
+            else:
+                getattr(s, name).fill(0)
         s.worst.fill(0)
         k = min(saved["nbr"].shape[2], s.slots)
         nbr = np.zeros(s.nbr.shape, np.int32)
@@ -541,6 +550,23 @@ class Simulator:
             "rebuilds": self._rebuilds,
         }
 
+    def take_impeller_means(self) -> tuple[float, float]:
+        """Mean impeller torque [N m] and power [W] since the previous call (or the start), then reset.
+
+        The torque is about +z: what the motor supplies to turn the impeller against the particles
+        (minus their torque on it), so it is positive when they resist an impeller turning at +rpm,
+        and it is there at rest too (the bed's static load). The power is the work the impeller
+        does on the particles per second (torque x spin). Both are 0 when no step was taken since."""
+        s = self.state
+        impulse = float(s.angular_impulse.to_numpy().sum())
+        work = float(s.work.to_numpy().sum())
+        elapsed = (self.steps - self._means_step) * self.dt
+        self._work_taken += work
+        s.work.fill(0)
+        s.angular_impulse.fill(0)
+        self._means_step = self.steps
+        return (impulse / elapsed, work / elapsed) if elapsed > 0 else (0.0, 0.0)
+
     def _max_overlap(self) -> float:
         """Largest overlap / contact diameter since the last _take_max_overlap."""
         return max(self._overlap_taken, float(self.state.worst.to_numpy().max(initial=0.0)))
@@ -559,13 +585,14 @@ class Simulator:
         """Everything needed to continue this trajectory bit for bit: (arrays, meta).
 
         Arrays are in the internal particle order (`ids` maps it to scene order) and include the
-        neighbour lists and tangential contact history; meta holds time, step, impeller and counters.
+        neighbour lists, tangential contact history and the impeller's work and angular impulse not
+        yet taken; meta holds time, step, impeller and counters.
         """
         arrays = self._state_arrays()
         arrays.update(ids=self._ids.copy(), labels=self.labels.copy())
         meta = {"t": self.t, "steps": self.steps, "rebuilds": self._rebuilds, "angle": self.control.angle,
                 "rpm": self.control.rpm, "direction": self.control.direction,
-                "precision": self.precision, "n": self.scene.n}
+                "precision": self.precision, "n": self.scene.n, "means_step": self._means_step}
         return arrays, meta
 
     def load_state(self, arrays: dict, meta: dict) -> None:
@@ -586,6 +613,7 @@ class Simulator:
         self.state.status[st.PARTICLE] = st.NO_PARTICLE
         self.t, self.steps, self._rebuilds = float(meta["t"]), int(meta["steps"]), int(meta["rebuilds"])
         self.control = Control(float(meta["rpm"]), int(meta["direction"]), float(meta["angle"]))
+        self._means_step = int(meta.get("means_step", self.steps))
         self._build_reverse()
 
     def set_labels(self, labels: np.ndarray) -> None:
