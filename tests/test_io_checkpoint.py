@@ -1,10 +1,12 @@
+import errno
 import os
+import resource
 
 import numpy as np
 import pytest
 
 from mixerlab.io import checkpoint
-from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint
+from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint, temporaries
 
 RNG = np.random.default_rng(3)
 ARRAYS = {"x": RNG.random((5, 3)).astype(np.float32), "v": RNG.random((5, 3)),
@@ -58,3 +60,31 @@ def test_rejects_foreign_files(tmp_path):
     with pytest.raises(TypeError):
         save_checkpoint(tmp_path / "c.h5", {}, {"bad": object()})
     assert not (tmp_path / "c.h5").exists()
+
+
+def test_a_failed_write_keeps_the_previous_checkpoint_and_leaves_no_temporary(tmp_path):
+    """A file-size limit (EFBIG; a full disk is alike) is a plain OSError, and HDF5 is left unharmed."""
+    path = tmp_path / "ckpt.h5"
+    save_checkpoint(path, ARRAYS, META)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (2 * path.stat().st_size, hard))  # SIGXFSZ: Python ignores it
+    try:
+        with pytest.raises(OSError) as err:
+            save_checkpoint(path, {"x": np.zeros(10**6)}, {"step": 9999})
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert err.value.errno == errno.EFBIG
+    arrays, meta = load_checkpoint(path)
+    assert meta == META and arrays["x"].tobytes() == ARRAYS["x"].tobytes()
+    assert os.listdir(tmp_path) == ["ckpt.h5"]
+
+
+def test_temporaries_are_those_of_the_file_only(tmp_path):
+    path = tmp_path / "run.ckpt.h5"
+    theirs = [".run.ckpt.h5.a1b2_c3d.tmp", ".run.ckpt.h5.zzzzzzzz.tmp"]
+    others = [".run.ckpt.h5.tmp", ".run.ckpt.h5.x.y.tmp", "run.ckpt.h5.a1b2_c3d.tmp", ".run.ckpt.h5.a1b2_c3d",
+              ".other.ckpt.h5.a1b2_c3d.tmp", ".run.ckpt.h5.ckpt.h5.a1b2_c3d.tmp"]
+    for name in theirs + others:
+        (tmp_path / name).touch()
+    assert temporaries(path) == [tmp_path / name for name in sorted(theirs)]
+    assert temporaries(tmp_path / "missing" / "run.ckpt.h5") == []

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from mixerlab.frame import Frame
-from mixerlab.io.runfile import RunWriter, clear_writer_flags, read_run
+from mixerlab.io.runfile import (RunWriter, _series, clear_writer_flags, count_frames, read_run, rebuild_run,
+                                 run_provenance)
 
 N = 4
 RADIUS = np.linspace(1e-3, 2e-3, N)
@@ -195,3 +196,78 @@ def test_partial_frame_is_ignored_then_dropped_on_append(tmp_path):
     with RunWriter.append_to(path) as w:
         w.write_frame(make_frame(2), {"mix_index": 0.2})
     assert_frames(read_run(path), [0, 1, 2])
+
+
+LIMITED_WRITER = """
+import errno, os, resource, sys
+sys.path.insert(0, {tests!r})
+from test_io_runfile import RADIUS, PARAMS, PROV, make_frame
+from mixerlab.io.runfile import RunWriter
+w = RunWriter({path!r}, radius=RADIUS, parameters=PARAMS, provenance=PROV, observables=["mix_index", "power"])
+limit = os.path.getsize({path!r}) + 100_000  # SIGXFSZ: Python ignores it, so writes past it get EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+try:
+    for k in range(10**6):
+        w.write_frame(make_frame(k), {{"mix_index": k / 10}})
+except OSError as exc:
+    assert exc.errno == errno.EFBIG, exc
+    print(w.n_frames)
+w.close()
+"""
+
+
+def test_a_write_failure_raises_once_and_keeps_the_complete_frames(tmp_path):
+    """Past a file-size limit (a full disk is alike) write_frame raises OSError, close() is quiet, the
+    process exits cleanly (HDF5 holds no data it cannot write: no crash at exit) and the frames stay."""
+    path = tmp_path / "run.h5"
+    tests = Path(__file__).resolve().parent
+    script = LIMITED_WRITER.format(tests=str(tests), path=str(path))
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stderr) == (0, ""), done.stderr
+    n = int(done.stdout)
+    run = read_run(path)
+    assert n >= 3 and run.n_frames in (n, n + 1)  # the frame being written may have reached the disk
+    for k in range(n):
+        got, want = run.frame(k), make_frame(k)
+        assert got.step == want.step and got.x.tobytes() == want.x.astype(np.float32).tobytes()
+
+
+def frame_ends(path) -> list[int]:
+    """For each complete frame of a run file, the byte offset where the last of its data ends."""
+    with h5py.File(path, "r", swmr=True) as f:
+        series = _series(f)
+        chunks = [[ds.id.get_chunk_info_by_coord((k, *[0] * (ds.ndim - 1))) for ds in series]
+                  for k in range(count_frames(f))]
+    return [max(c.byte_offset + c.size for c in frame) for frame in chunks]
+
+
+def test_rebuild_run_keeps_the_frames_wholly_inside_a_truncated_file(tmp_path):
+    path = tmp_path / "run.h5"
+    write_run(path, 6)
+    path.chmod(0o640)
+    ends = frame_ends(path)
+    os.truncate(path, ends[3])  # frames 4 and 5 are cut off
+    with pytest.raises(OSError, match="truncated file"):
+        RunWriter.append_to(path)
+    assert run_provenance(path) == PROV
+    assert rebuild_run(path, after_step=40) == 4
+    assert_frames(read_run(path), range(4))
+    assert read_run(path).observables["mix_index"].tolist() == [0.0, 0.1, 0.2, 0.3]
+    assert (path.stat().st_mode & 0o777) == 0o640 and sorted(os.listdir(tmp_path)) == ["run.h5"]
+    assert rebuild_run(path, after_step=15) == 2  # and only those up to the step given
+    with RunWriter.append_to(path) as w:
+        w.write_frame(make_frame(2), {"mix_index": 0.2})
+    assert_frames(read_run(path), range(3))
+
+
+def test_a_run_file_nothing_can_be_read_of_fails_at_once_and_is_left_alone(tmp_path):
+    """Damaged metadata fails at once (an SWMR reader would retry it for hours), and nothing is written."""
+    path = tmp_path / "run.h5"
+    write_run(path, 3)
+    os.truncate(path, 1000)
+    before = path.read_bytes()
+    with pytest.raises((OSError, RuntimeError, ValueError, KeyError)):
+        run_provenance(path)
+    with pytest.raises((OSError, RuntimeError, ValueError, KeyError)):
+        rebuild_run(path, after_step=100)
+    assert path.read_bytes() == before and os.listdir(tmp_path) == ["run.h5"]

@@ -1,7 +1,8 @@
-"""Run files (H5MD + SWMR), their XDMF sidecars, and atomic checkpoints."""
-from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint
-from mixerlab.io.runfile import Run, RunWriter, clear_writer_flags, read_run
+"""Run files (H5MD + SWMR), their XDMF sidecars, atomic checkpoints, and the lock of a run file."""
+from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint, temporaries
+from mixerlab.io.lock import RunFileLocked, RunLock
+from mixerlab.io.runfile import Run, RunWriter, clear_writer_flags, read_run, rebuild_run, run_provenance
 from mixerlab.io.xdmf import write_xdmf
 
-__all__ = ["Run", "RunWriter", "clear_writer_flags", "load_checkpoint", "read_run", "save_checkpoint",
-           "write_xdmf"]
+__all__ = ["Run", "RunFileLocked", "RunLock", "RunWriter", "clear_writer_flags", "load_checkpoint", "read_run",
+           "rebuild_run", "run_provenance", "save_checkpoint", "temporaries", "write_xdmf"]

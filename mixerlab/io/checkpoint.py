@@ -1,8 +1,10 @@
 """Atomic checkpoints: named numpy arrays plus JSON metadata in one HDF5 file."""
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -16,31 +18,46 @@ FORMAT_VERSION = 1
 def save_checkpoint(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> None:
     """Write arrays and meta to path atomically.
 
-    The data goes to a temporary file in the same directory, is fsynced, then os.replace()d onto
-    path, so a crash leaves either the previous checkpoint or the new one, never a torn file.
-    meta must be JSON-serialisable (step, time [s], impeller angle [rad], rng state, fingerprint ...).
+    The HDF5 file is built in memory, written to a hidden temporary `.NAME.XXXXXXXX.tmp` in the same
+    directory, fsynced, then os.replace()d onto path, so a crash leaves either the previous checkpoint
+    or the new one, never a torn file, and a failed write (disk full, file-size limit) is a plain
+    OSError that leaves HDF5 unharmed. meta must be JSON-serialisable (step, time [s], impeller angle
+    [rad], rng state, fingerprint ...).
     """
     path = Path(path)
     meta_json = json.dumps(meta)
     bad = [name for name in arrays if not name or "/" in name]
     if bad:
         raise ValueError(f"array names must be non-empty and without '/': {bad}")
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
+        f.attrs["mixerlab_format"] = FORMAT
+        f.attrs["mixerlab_format_version"] = FORMAT_VERSION
+        f.attrs["meta_json"] = meta_json
+        group = f.create_group("arrays")
+        for name, array in arrays.items():
+            group.create_dataset(name, data=np.asarray(array))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["mixerlab_format"] = FORMAT
-            f.attrs["mixerlab_format_version"] = FORMAT_VERSION
-            f.attrs["meta_json"] = meta_json
-            group = f.create_group("arrays")
-            for name, array in arrays.items():
-                group.create_dataset(name, data=np.asarray(array))
-        _fsync(tmp)
+        with open(fd, "wb") as fh:
+            fh.write(image.getbuffer())
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     _fsync(path.parent)  # make the rename itself durable
+
+
+def temporaries(path: str | os.PathLike) -> list[Path]:
+    """The hidden temporaries `.NAME.XXXXXXXX.tmp` of path (tempfile.mkstemp's, as save_checkpoint
+    makes them) that a killed writer left; not those of other files in the directory."""
+    path = Path(path)
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.[a-z0-9_]+\.tmp")
+    if not path.parent.is_dir():
+        return []
+    return sorted(p for p in path.parent.iterdir() if pattern.fullmatch(p.name))
 
 
 def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:

@@ -19,12 +19,23 @@ Layout (N particles, F frames; units in each value dataset's ``unit`` attribute)
 
 All datasets exist before SWMR starts. A frame counts once every per-frame dataset holds it: readers
 take the minimum length, so a writer killed between two resizes still leaves a readable file.
+
+Write failures (disk full, file-size limit) raise OSError or RuntimeError and leave the file readable
+up to the last complete frame. The layout is built in memory and written as one plain file, and
+frames are written without a chunk cache, so HDF5 never holds data it cannot write (that crashes it
+when it closes the file, at exit at the latest). A file no process writes any more, but which HDF5
+will not reopen for writing (e.g. "truncated file" after a full disk), is read through
+_StoppedFile, without SWMR: run_provenance() and rebuild_run().
 """
 from __future__ import annotations
 
+import io
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -68,14 +79,17 @@ class RunWriter:
         reserved = {"provenance_json", "mixerlab_format", "mixerlab_format_version"} & provenance.keys()
         if reserved:
             raise ValueError(f"provenance keys {sorted(reserved)} are reserved")
-        f = h5py.File(path, "w", libver="latest")
-        try:
+        image = io.BytesIO()
+        with h5py.File(image, "w", libver="latest") as f:
             _create_layout(f, radius, parameters, provenance, names)
-            f.swmr_mode = True
-        except BaseException:
-            f.close()
-            raise
-        self._attach(f, n_frames=0)
+        with open(path, "wb") as fh:
+            try:
+                fh.write(image.getbuffer())
+                fh.flush()
+            except BaseException:
+                path.unlink()  # no half-written run file
+                raise
+        self._attach(*_open_for_writing(path))
 
     @classmethod
     def append_to(cls, path: str | os.PathLike, *, after_step: int | None = None) -> RunWriter:
@@ -87,24 +101,13 @@ class RunWriter:
         """
         path = Path(path)
         clear_writer_flags(path)
-        f = h5py.File(path, "r+", libver="latest")
-        try:
-            _check_format(f, path)
-            n = count_frames(f)
-            if after_step is not None:
-                n = int(np.searchsorted(f[_STEP][:n], after_step, side="right"))
-            for ds in _series(f):
-                ds.resize(n, axis=0)
-            f.swmr_mode = True
-        except BaseException:
-            f.close()
-            raise
         writer = cls.__new__(cls)
-        writer._attach(f, n_frames=n)
+        writer._attach(*_open_for_writing(path, after_step))
         return writer
 
     def _attach(self, f: h5py.File, n_frames: int) -> None:
         self._f = f
+        self._failed = False
         self.path = Path(f.filename)
         self.n_frames = n_frames
         self.n_particles = int(f[f"{_PARTICLES}/radius"].shape[0])
@@ -133,16 +136,27 @@ class RunWriter:
         rows += [(ds, obs.get(name, np.nan)) for name, ds in self._observables.items()]
         rows += [(self._f[_STEP], frame.step), (self._f[_TIME], frame.t)]  # step/time last
         i = self.n_frames
-        for ds, value in rows:
-            ds.resize(i + 1, axis=0)
-            ds[i] = value
-        self._f.flush()
+        try:
+            for ds, value in rows:
+                ds.resize(i + 1, axis=0)
+                ds[i] = value
+            self._f.flush()
+        except BaseException:
+            self._failed = True
+            raise
         self.n_frames = i + 1
 
     def close(self) -> None:
-        """Close the file (idempotent)."""
-        if self._f.id.valid:
+        """Close the file (idempotent). After a failed write it closes as far as HDF5 can, silently:
+        the write raised the error already."""
+        if not self._f.id.valid:
+            return
+        try:
             self._f.close()
+        except (OSError, RuntimeError):
+            if not self._failed:
+                self._failed = True
+                raise
 
     def __enter__(self) -> RunWriter:
         return self
@@ -251,6 +265,137 @@ def open_run_h5(path: str | os.PathLike) -> h5py.File:
     return f
 
 
+def run_provenance(path: str | os.PathLike) -> dict:
+    """The provenance of a run file no process is writing, also of one truncated by a full disk;
+    unlike read_run it fails at once on damaged metadata (an SWMR reader retries it for hours)."""
+    with _open_stopped(Path(path)) as (f, _):
+        return json.loads(f.attrs["provenance_json"])
+
+
+def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
+    """Rewrite a run file no process is writing from what can still be read of it (e.g. one truncated
+    by a full disk, which HDF5 will not reopen for writing): its frames with step <= after_step, up to
+    the first one that is not wholly inside the file or cannot be read. Returns how many were kept.
+
+    The copy is written beside it as a hidden `.NAME.XXXXXXXX.tmp`, then replaces it. ValueError,
+    with nothing written, if not even the first frame can be read; OSError if the copy cannot be written.
+    """
+    path = Path(path)
+    with _open_stopped(path) as (f, size):
+        try:
+            n, radius = count_frames(f), f[f"{_PARTICLES}/radius"][:]
+            header = {"parameters": json.loads(f["parameters"].attrs["config_json"]),
+                      "provenance": json.loads(f.attrs["provenance_json"]),
+                      "observables": [name for name in f["observables"] if name not in _BUILTIN_OBSERVABLES]}
+        except (OSError, RuntimeError, KeyError) as exc:
+            raise ValueError(str(exc)) from None
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            with RunWriter(tmp, radius=radius, overwrite=True, **header) as writer:
+                for i in range(n):
+                    try:
+                        frame, observables = _stored_frame(f, i, radius, size)
+                    except (OSError, RuntimeError, ValueError):
+                        break
+                    if frame.step > after_step:
+                        break
+                    writer.write_frame(frame, observables)
+            if writer.n_frames == 0:
+                raise ValueError("not even its first frame can be read")
+            shutil.copymode(path, tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    return writer.n_frames
+
+
+def _stored_frame(f: h5py.File, i: int, radius: np.ndarray, size: int) -> tuple[Frame, dict[str, float]]:
+    """(frame i, its extra observables); ValueError if its data is not wholly in the file's first size
+    bytes (a truncated file reads as zeros past its end, without an error)."""
+    series = _series(f)
+    for ds in series:
+        info = ds.id.get_chunk_info_by_coord((i, *[0] * (ds.ndim - 1)))
+        if info.byte_offset is None or info.byte_offset + info.size > size:
+            raise ValueError(f"frame {i} of {ds.name} is not in the file")
+    p = f[_PARTICLES]
+    obs = {name: float(g["value"][i]) for name, g in f["observables"].items()}
+    frame = Frame(t=float(f[_TIME][i]), step=int(f[_STEP][i]), x=p["position/value"][i], v=p["velocity/value"][i],
+                  omega=p["angular_velocity/value"][i], radius=radius, labels=p["label/value"][i],
+                  impeller_angle=obs.pop("impeller_angle"), rpm=obs.pop("rpm"))
+    return frame, obs
+
+
+@contextmanager
+def _open_stopped(path: Path) -> Iterator[tuple[h5py.File, int]]:
+    """(file, bytes really in it): a run file opened read-only through a _StoppedFile."""
+    with _StoppedFile(path) as view, h5py.File(view, "r") as f:
+        _check_format(f, path)
+        yield f, view.size
+
+
+class _StoppedFile(io.RawIOBase):
+    """A read-only view of a file no process writes, as HDF5 expects a closed one: the writer flags
+    cleared, and the bytes a truncation cut off read as zeros up to the end the superblock records.
+    HDF5 opens it without SWMR, so damaged metadata fails at once (an SWMR reader retries for hours)."""
+
+    def __init__(self, path: Path):
+        self._fh = open(path, "rb")
+        try:
+            self.size = os.fstat(self._fh.fileno()).st_size
+            self._head, eof = _closed_superblock(self._fh, path)
+        except BaseException:
+            self._fh.close()
+            raise
+        self._end, self._pos = max(self.size, eof), 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self._pos
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        self._pos = offset + (0, self._pos, self._end)[whence]
+        return self._pos
+
+    def readinto(self, buffer) -> int:
+        view = memoryview(buffer).cast("B")[: max(0, self._end - self._pos)]
+        self._fh.seek(self._pos)
+        got = self._fh.readinto(view)
+        view[got:] = bytes(len(view) - got)  # past the real end of the file
+        head = self._head[self._pos:self._pos + len(view)]
+        view[:len(head)] = head
+        self._pos += len(view)
+        return len(view)
+
+    def close(self) -> None:
+        self._fh.close()
+        super().close()
+
+
+def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.File, int]:
+    """(file, frames): a run file opened for SWMR appends without a chunk cache (see the module
+    docstring), cut to its complete frames with step <= after_step."""
+    f = h5py.File(path, "r+", libver="latest", rdcc_nbytes=0)
+    try:
+        _check_format(f, path)
+        n = count_frames(f)
+        if after_step is not None:
+            n = int(np.searchsorted(f[_STEP][:n], after_step, side="right"))
+        for ds in _series(f):
+            ds.resize(n, axis=0)
+        f.swmr_mode = True
+    except BaseException:
+        f.close()
+        raise
+    return f, n
+
+
 def count_frames(f: h5py.File) -> int:
     """Number of complete frames: the shortest per-frame dataset."""
     return min(ds.shape[0] for ds in _series(f))
@@ -263,23 +408,33 @@ def clear_writer_flags(path: str | os.PathLike) -> bool:
     read_run do not need this. Only call it when no writer is alive. Returns True if flags were set.
     """
     with open(path, "r+b") as fh:
-        head = fh.read(12)
-        if head[:8] != _SIGNATURE:
-            raise ValueError(f"{path} is not an HDF5 file (no superblock at offset 0)")
-        if head[8] not in (2, 3) or head[11] == 0:
+        block, _ = _closed_superblock(fh, path)
+        fh.seek(0)
+        if fh.read(len(block)) == block:
             return False
-        end = 12 + 4 * head[9]  # base, extension, EOF and root addresses, then the checksum
-        block = bytearray(head + fh.read(end - 12))
-        if _lookup3(bytes(block)) != int.from_bytes(fh.read(4), "little"):
-            raise ValueError(f"{path}: superblock checksum mismatch, refusing to edit it")
-        block[11] = 0
-        fh.seek(11)
-        fh.write(b"\0")
-        fh.seek(end)
-        fh.write(_lookup3(bytes(block)).to_bytes(4, "little"))
+        fh.seek(0)
+        fh.write(block)
         fh.flush()
         os.fsync(fh.fileno())
     return True
+
+
+def _closed_superblock(fh, path) -> tuple[bytes, int]:
+    """(the superblock through its checksum with the writer flags cleared, the end-of-file address it
+    records); (b"", 0) for versions 0 and 1, which have neither. ValueError if it is not HDF5's."""
+    fh.seek(0)
+    head = fh.read(12)
+    if head[:8] != _SIGNATURE:
+        raise ValueError(f"{path} is not an HDF5 file (no superblock at offset 0)")
+    if head[8] not in (2, 3):
+        return b"", 0
+    size = head[9]  # of an address; base, extension, EOF and root addresses follow, then the checksum
+    block = bytearray(head + fh.read(4 * size))
+    if len(block) < 12 + 4 * size or _lookup3(bytes(block)) != int.from_bytes(fh.read(4), "little"):
+        raise ValueError(f"{path}: superblock checksum mismatch")
+    block[11] = 0
+    base, eof = (int.from_bytes(block[12 + k * size:12 + (k + 1) * size], "little") for k in (0, 2))
+    return bytes(block) + _lookup3(bytes(block)).to_bytes(4, "little"), base + eof
 
 
 def _create_layout(f: h5py.File, radius: np.ndarray, parameters: dict, provenance: dict,
