@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import math
 import os
 import re
 import signal
@@ -41,7 +42,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from . import bedcache
+from .budget import check_disk
 from .config import Config, ConfigError
+from .fill import particle_count
 from .io import (RunFileLocked, RunLock, RunWriter, load_checkpoint, rebuild_run, run_provenance, save_checkpoint,
                  temporaries, write_xdmf)
 from .protocol import OBSERVABLES, STAGES, Protocol
@@ -281,6 +284,9 @@ def _setup(args: argparse.Namespace) -> tuple[Config, RunPaths]:
         raise UsageError(f"--out '{paths.run}' is a directory; give a file name ending in .h5")
     if args.resume and not paths.run.is_file():
         raise UsageError(f"--resume: run file '{paths.run}' not found; start the run without --resume")
+    if not args.resume:
+        frames = math.ceil(config.protocol.duration_s(config.impeller.rpm) / config.output.frame_interval_s) + 1
+        check_disk(paths.run, particle_count(config), frames)
     return config, paths
 
 

@@ -152,6 +152,10 @@ class ProtocolConfig:
         than spinup_revolutions at full speed. 0 when rpm is 0."""
         return self.spinup_revolutions * 60.0 / abs(rpm) + 0.5 * self.spinup_ramp_s if rpm else 0.0
 
+    def duration_s(self, rpm: float) -> float:
+        """The whole protocol [s] at rpm: settle, spin-up, run."""
+        return self.settle_s + self.spinup_duration_s(rpm) + self.run_s
+
 
 @dataclass(frozen=True)
 class OutputConfig:

@@ -198,8 +198,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
 
 def protocol_end_s(parameters: dict) -> float:
     """Where the protocol of a run file's parameters ends [s from the start]: settle, spin-up, run."""
-    pro = Config.from_dict(parameters).protocol
-    return pro.settle_s + pro.spinup_duration_s(float(parameters["impeller"]["rpm"])) + pro.run_s
+    return Config.from_dict(parameters).protocol.duration_s(float(parameters["impeller"]["rpm"]))
 
 
 def describe_mixer(parameters: dict, n_particles: int) -> str:
