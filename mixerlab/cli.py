@@ -42,7 +42,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from . import bedcache
-from .budget import check_disk
+from .budget import check_disk, check_memory
 from .config import Config, ConfigError
 from .fill import particle_count
 from .io import (RunFileLocked, RunLock, RunWriter, load_checkpoint, rebuild_run, run_provenance, save_checkpoint,
@@ -284,9 +284,11 @@ def _setup(args: argparse.Namespace) -> tuple[Config, RunPaths]:
         raise UsageError(f"--out '{paths.run}' is a directory; give a file name ending in .h5")
     if args.resume and not paths.run.is_file():
         raise UsageError(f"--resume: run file '{paths.run}' not found; start the run without --resume")
+    n = particle_count(config)
+    check_memory(config, n)
     if not args.resume:
         frames = math.ceil(config.protocol.duration_s(config.impeller.rpm) / config.output.frame_interval_s) + 1
-        check_disk(paths.run, particle_count(config), frames)
+        check_disk(paths.run, n, frames)
     return config, paths
 
 
