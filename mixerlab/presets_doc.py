@@ -133,7 +133,13 @@ steps through the stages below; a frame's `stage` observable is the index in
   continues bit for bit, and refuses a checkpoint or run file from another preset or settings
   (only `guards.*`, `numerics.threads` and `output.path` may differ, so a run stopped by a guard
   can go on with a wider one).
-- Exit codes: 0 done, 1 simulation failure (diagnosis printed), 2 bad input (nothing written).
+- A run holds an exclusive lock on its run file (`.RUN.h5.lock`, with its PID) for its whole life;
+  a second writer is refused, a dead process's lock is taken over. `--resume` rebuilds a run file
+  truncated past its checkpoint from the frames it can read, and `--resume`/`--overwrite` remove
+  the run's leftover temporaries.
+- Exit codes: 0 done, 1 simulation failure or a write failure (one line: the diagnosis, or the
+  error and what was kept), 2 bad input or a run file locked by another process (nothing
+  written), 130 (143) interrupted after a checkpoint.
 """
 
 
