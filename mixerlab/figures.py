@@ -126,7 +126,7 @@ def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0,
     shown = sorted({a.index_at(r) for r in revolutions})
     R_mm = 1e3 * a.shell_radius_m
     fig, axes = plt.subplots(2, len(shown), figsize=(2.6 * len(shown) + 1.2, 5.6), squeeze=False,
-                             gridspec_kw={"height_ratios": (1.0, 0.55)})
+                             gridspec_kw={"height_ratios": (1.0, 0.55)}, layout="constrained")
     for col, k in enumerate(shown):
         x = 1e3 * run.positions[k0 + k][mine]
         top, side = axes[0, col], axes[1, col]
@@ -141,7 +141,7 @@ def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0,
         side.scatter(x[:, 0], x[:, 2], c=height_mm, cmap="jet", s=1.5, lw=0)
         side.set(xlim=(-R_mm, R_mm), ylim=(0, max(1.5 * float(height_mm.max()), 1.0)), xlabel="x [mm]")
         side.set_ylabel("z [mm]" if col == 0 else "")
-    fig.colorbar(dots, ax=axes[:, -1].tolist(), label="height at the recolour [mm]", shrink=0.8)
+    fig.colorbar(dots, ax=axes.ravel().tolist(), label="height at the recolour [mm]", shrink=0.8)
     title = f"{a.impeller}: the first quadrant, from above and from the side"
     if not a.complete:
         title += f" (INCOMPLETE RUN: stopped at {a.revolutions[-1]:.1f} rev)"
