@@ -153,7 +153,16 @@ class RunAnalysis:
                             for k, (f, a) in self.oscillation.items()},
             "mean_torque_run_Nm": self.load.mean_torque if self.load else math.nan,
             "mean_power_run_W": self.load.mean_power if self.load else math.nan,
+            "omega_profile": [[float(r), float(w)] for r, w in zip(self.omega_r, self.omega) if np.isfinite(w)],
+            "centroid_half_revolutions": self.centroid_half_revolutions(),
         }
+
+    def centroid_half_revolutions(self) -> float:
+        """Revolutions after the recolour until the quadrants' mean centroid radius first falls to half
+        its value at the recolour (NaN if it never does)."""
+        mean = np.nanmean(self.centroid_radius_d, axis=1)
+        below = np.flatnonzero(mean <= 0.5 * mean[0])
+        return float(self.revolutions[below[0]]) if len(below) else math.nan
 
 
 def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffles: int = 5,
