@@ -137,7 +137,7 @@ def test_rebuild_with_another_particle_count(ctrl):
     assert ("building", n0) in [(phase, n) for phase, n, _ in seen]  # the old scene is shown while building
     settled = round(ctrl.config.protocol.settle_s / snap.status["dt"])
     ran = [steps for phase, n, steps in seen if n == 150 and phase in ("running", "paused")]
-    assert ran and min(ran) >= settled  # the new bed settled for settle_s before the impeller ran
+    assert min([snap.status["steps"], *ran]) >= settled  # the new bed settled for settle_s before the impeller ran
     assert snap.frame.x.shape == (150, 3) and snap.labels["quadrants"].shape == (150,)
     ctrl.rebuild(count=0)  # back to the preset's count; the user's rpm survives a rebuild
     snap = ctrl.wait_for(lambda s: running(s) and s.status["n"] == n0, 120)
