@@ -122,18 +122,19 @@ def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0,
     run = read_run(a.path)
     mine = a.quadrant_labels == 0
     k0 = a.recolour_frame
-    height_mm = 1e3 * run.positions[k0][mine, 2]
+    height_mm = 1e3 * run.frame(k0).x[mine, 2]  # only the frames drawn are read
     shown = sorted({a.index_at(r) for r in revolutions})
     R_mm = 1e3 * a.shell_radius_m
     fig, axes = plt.subplots(2, len(shown), figsize=(2.6 * len(shown) + 1.2, 5.6), squeeze=False,
                              gridspec_kw={"height_ratios": (1.0, 0.55)}, layout="constrained")
     for col, k in enumerate(shown):
-        x = 1e3 * run.positions[k0 + k][mine]
+        frame = run.frame(k0 + k)
+        x = 1e3 * frame.x[mine]
         top, side = axes[0, col], axes[1, col]
         dots = top.scatter(x[:, 0], x[:, 1], c=height_mm, cmap="jet", s=1.5, lw=0)
         top.add_patch(plt.Circle((0, 0), R_mm, fill=False, color="0.3", lw=0.8))
         if a.impeller == "blade":
-            angle = float(run.impeller_angle[k0 + k])
+            angle = float(frame.impeller_angle)
             top.plot([-R_mm * np.cos(angle), R_mm * np.cos(angle)], [-R_mm * np.sin(angle), R_mm * np.sin(angle)],
                      color="k", lw=2)
         top.set(xlim=(-R_mm, R_mm), ylim=(-R_mm, R_mm), aspect="equal", title=f"{a.revolutions[k]:.1f} rev",
