@@ -1,9 +1,7 @@
-"""Trimesh meshes of the mixer, built from the same geometry the physics uses (mixerlab.scene).
+"""Trimesh meshes of the mixer, built from the same geometry the physics uses (mixerlab.model.geometry).
 
 The impeller meshes are in the impeller's own frame (angle 0): draw them rotated about +z by
-the Frame's impeller_angle. Blade plates are the boxes of kernels/walls.py: along the plate
-axis from -tip (full plates through the axis) or 0 (half plates) to tip, +-thickness/2 across it,
-floor_clearance .. floor_clearance + height in z, plate k at k*pi/plates (full) or k*2pi/plates.
+the Frame's impeller_angle. Blade plates are the boxes of Blade.box at Blade.plate_angles.
 The disc is the floor region r < radius: drawn as a thin cylinder just under z = 0 with a raised
 radial stripe so its turning shows.
 """
@@ -14,7 +12,7 @@ import math
 import numpy as np
 import trimesh
 
-from mixerlab.scene import Blade, Disc, Shell
+from mixerlab.model.geometry import Blade, Disc, Shell
 
 DISC_THICKNESS_M = 0.001
 
@@ -25,15 +23,12 @@ def quaternion_z(angle: float) -> np.ndarray:
 
 
 def blade_mesh(blade: Blade) -> trimesh.Trimesh:
-    """The blade's plates as boxes, in the impeller frame."""
-    lo = -blade.tip_radius if blade.full_plates else 0.0
-    length = blade.tip_radius - lo
-    step = (1.0 if blade.full_plates else 2.0) * math.pi / blade.plates
+    """The blade's plates (the boxes of model.geometry.Blade), in the impeller frame."""
+    lo, hi = blade.box
     parts = []
-    for k in range(blade.plates):
-        box = trimesh.creation.box(extents=(length, blade.thickness, blade.height))
-        box.apply_translation((lo + 0.5 * length, 0.0, blade.floor_clearance + 0.5 * blade.height))
-        box.apply_transform(trimesh.transformations.rotation_matrix(k * step, (0, 0, 1)))
+    for phi in blade.plate_angles:
+        box = trimesh.creation.box(bounds=(lo, hi))
+        box.apply_transform(trimesh.transformations.rotation_matrix(phi, (0, 0, 1)))
         parts.append(box)
     return trimesh.util.concatenate(parts)
 

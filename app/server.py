@@ -25,8 +25,10 @@ import numpy as np
 import viser
 import viser.uplot
 
-from mixerlab.config import ConfigError
-from mixerlab.controller import COLOURINGS, IMPELLERS, Controller, MixingCurve, Snapshot
+from mixerlab.settings.config import ConfigError
+from mixerlab.lab.controller import IMPELLERS, Controller
+from mixerlab.lab.snapshot import MixingCurve, Snapshot
+from mixerlab.settings.config import COLOURINGS
 
 from .meshes import floor_mesh, impeller_mesh, quaternion_z, shell_mesh
 
@@ -34,23 +36,18 @@ from .meshes import floor_mesh, impeller_mesh, quaternion_z, shell_mesh
 QUADRANT_COLOURS = np.array([[230, 57, 70], [252, 191, 73], [42, 157, 143], [69, 123, 157]], np.uint8)
 ANNULUS_COLOURS = np.array([[255, 214, 10], [247, 127, 0], [214, 40, 40], [106, 4, 15]], np.uint8)
 UNCOLOURED = np.array([160, 160, 160], np.uint8)
-# a viridis-like ramp for height: (position 0..1, rgb)
-HEIGHT_RAMP = np.array([[0.0, 68, 1, 84], [0.25, 59, 82, 139], [0.5, 33, 145, 140], [0.75, 94, 201, 98],
-                        [1.0, 253, 231, 37]])
-COLOURING_LABELS = {"quadrants": "quadrant", "annuli": "annulus", "height": "height"}
+LAYER_COLOURS = np.array([[68, 1, 84], [49, 104, 142], [53, 183, 121], [253, 231, 37]], np.uint8)  # viridis, bottom up
+PALETTES = {"quadrants": QUADRANT_COLOURS, "annuli": ANNULUS_COLOURS, "layers": LAYER_COLOURS}
+COLOURING_LABELS = {"quadrants": "quadrant", "annuli": "annulus", "layers": "height layer"}
 QUALITY_RANGE = (0.01, 0.125)
 DEFAULT_PORT = 8080
 
 
 def colours_for(snap: Snapshot, colouring: str) -> np.ndarray:
-    """(N, 3) uint8 particle colours of a snapshot by quadrant, annulus or height."""
-    if colouring == "height":
-        z = snap.frame.x[:, 2]
-        top = max(float(np.percentile(z, 99)), 1e-9)
-        s = np.clip(z / top, 0.0, 1.0)
-        return np.stack([np.interp(s, HEIGHT_RAMP[:, 0], HEIGHT_RAMP[:, c]) for c in (1, 2, 3)], axis=1).astype(np.uint8)
-    labels = snap.labels["annuli" if colouring == "annuli" else "quadrants"]
-    palette = ANNULUS_COLOURS if colouring == "annuli" else QUADRANT_COLOURS
+    """(N, 3) uint8 particle colours of a snapshot by the labels of a colouring (quadrant, annulus
+    or height layer, all fixed at the last recolour); grey before the first recolour."""
+    labels = snap.labels[colouring]
+    palette = PALETTES[colouring]
     out = np.empty((len(labels), 3), np.uint8)
     ok = labels >= 0
     out[ok] = palette[labels[ok] % len(palette)]
@@ -248,7 +245,7 @@ class LabServer:
             if snap.geometry_id != self._geometry_id:
                 self._set_scene(snap)
             points = frame.x.astype(np.float32)
-            colour_key = (colouring, id(snap.labels["quadrants"]), id(snap.labels["annuli"]))
+            colour_key = (colouring, id(snap.labels[colouring]))
             size = float(np.mean(frame.radius))
             if self._cloud is None or self._n != frame.n or self._point_size != size:
                 if self._cloud is not None:
@@ -259,7 +256,7 @@ class LabServer:
                 self._n, self._point_size, self._colour_key = frame.n, size, colour_key
             else:
                 self._cloud.points = points
-                if colouring == "height" or colour_key != self._colour_key:
+                if colour_key != self._colour_key:
                     self._cloud.colors = colours_for(snap, colouring)
                     self._colour_key = colour_key
             if self._impeller is not None:

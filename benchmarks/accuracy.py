@@ -1,4 +1,4 @@
-"""Speed against error over seed ensembles: the factor sweeps of mixerlab.accuracy on Dask, a table and a Pareto plot.
+"""Speed against error over seed ensembles: the factor sweeps of mixerlab.studies.accuracy on Dask, a table and a Pareto plot.
 
     python benchmarks/accuracy.py [--factors dt precision ...] [--seeds 5] [--workers N | --scheduler ADDRESS]
                                   [--out docs/accuracy] [--runs sweeps/accuracy] [--quick]

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/browser_fps.py                 # classroom and a 30 000-particle case
     .venv/bin/python benchmarks/browser_fps.py --cases classroom --seconds 10
 
-Each case starts the lab in this process (mixerlab.serve.serve, block=False), waits for the
+Each case starts the lab in this process (mixerlab.lab.serve.serve, block=False), waits for the
 settled bed (the bed cache in .cache/beds makes later runs start at once), connects one headless
 Debian chromium (PyPI playwright, no browser download) and measures, over --seconds of wall time:
   page fps    websocket messages carrying a particle update received by the page, per second
@@ -44,7 +44,7 @@ def free_port() -> int:
 def measure(name: str, seconds: float, settle_timeout: float) -> dict:
     from playwright.sync_api import sync_playwright
 
-    from mixerlab.serve import serve
+    from mixerlab.lab.serve import serve
 
     preset, overrides = CASES[name]
     t0 = time.perf_counter()

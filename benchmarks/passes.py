@@ -81,15 +81,15 @@ def main(argv=None) -> None:
         sim = Simulator(scene, threads=threads)
         sim.load_state(arrays, dict(meta, rpm=100.0))
         md, s = sim.model, sim.state
-        dt, spin, cos_a, sin_a = sim._impeller_args()
+        dt, spin, cos_a, sin_a = sim.impeller_args()
         limit = sim.speed_limit()
         rows = [
-            timed(lambda: pairs_only(md, s, sim._cur, dt), args.launches, args.repeats),
+            timed(lambda: pairs_only(md, s, sim.list_buffer, dt), args.launches, args.repeats),
             timed(lambda: reverse_only(s), args.launches, args.repeats),
             timed(lambda: walls_only(md, s, dt, spin, cos_a, sin_a), args.launches, args.repeats),
             timed(lambda: kernels_step.integrate(md, s, 0.0, limit), args.launches, args.repeats),
             timed(lambda: sim.step(1), args.launches, args.repeats),
-            timed(sim._rebuild, max(5, args.launches // 10), args.repeats),
+            timed(sim.rebuild_lists, max(5, args.launches // 10), args.repeats),
         ]
         print(f"{threads:>7} " + " ".join(f"{r:>9.3f}" for r in rows), flush=True)
         sim.close()

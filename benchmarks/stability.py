@@ -14,8 +14,9 @@ import time
 import taichi as ti
 
 from mixerlab import Config, Simulator
-from mixerlab.scene import Scene
-from mixerlab.stability import HARD, run_named
+from mixerlab.model.scene import Scene
+from mixerlab.settings.presets import HARD_DIR as HARD
+from mixerlab.studies.stability import run_named
 
 
 def guard_cost(steps: int = 2000, repeats: int = 3) -> tuple[float, float]:

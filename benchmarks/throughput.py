@@ -25,7 +25,7 @@ import numpy as np
 import taichi as ti
 
 from mixerlab import Scene, Simulator
-from mixerlab.config import Config, ParticlesConfig, ShellConfig
+from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
 from mixerlab.io import load_checkpoint, save_checkpoint
 
 CACHE = Path(__file__).resolve().parent.parent / ".cache" / "bench"

@@ -3,8 +3,7 @@
 Exact closest points, no meshes. The impeller turns at `spin` [rad/s] about +z; a wall point q
 moves at spin * (-q_y, q_x, 0). Wall contacts use the contact law with m_eff = m and keep their
 own tangential spring per wall slot in s.xi_wall (N, W, 3): slot 0 floor, 1 shell, 2 lid (plane
-z = lid_height), 3 + k blade plate k (plates = 0 without a blade; full plates span the diameter,
-so they sit pi/plates apart, half plates 2 pi/plates apart). Which walls exist, m.walls
+z = lid_height), 3 + k blade plate k (none without a blade), at the angles of model.geometry.Blade. Which walls exist, m.walls
 (WallKinds), is compiled in; where they are, m.wall[None], is read at run time.
 """
 import math
@@ -32,8 +31,11 @@ class WallKinds:
     shell: bool
     lid: bool
     impeller: int  # NONE, BLADE or DISC
-    plates: int
-    full_plates: bool
+    plate_angles: tuple  # of each blade plate from the impeller's angle [rad] (model.geometry.Blade)
+
+    @property
+    def plates(self) -> int:
+        return len(self.plate_angles)
 
 
 @ti.func
@@ -125,7 +127,7 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
                 delta = p[2] + r - geo[LID_HEIGHT]
                 n = ti.Vector([0.0, 0.0, -1.0])
             if ti.static(slot >= 3):
-                phi = ti.static((slot - 3) * (1.0 if m.walls.full_plates else 2.0) * math.pi / m.walls.plates)
+                phi = ti.static(m.walls.plate_angles[slot - 3])
                 c = cos_a * ti.static(math.cos(phi)) - sin_a * ti.static(math.sin(phi))
                 sn = sin_a * ti.static(math.cos(phi)) + cos_a * ti.static(math.sin(phi))
                 delta, n, point = blade_contact(p, r, c, sn, geo[BLADE_LO], geo[BLADE_TIP], geo[BLADE_HALF_THICK],

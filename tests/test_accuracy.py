@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-import mixerlab.sweep
-from mixerlab.accuracy import FACTORS, IMPELLERS, MIXED, cell, overall, verdict
+import mixerlab.studies.sweep
+from mixerlab.studies.accuracy import FACTORS, IMPELLERS, MIXED, cell, overall, verdict
 from mixerlab.cli import main
 
 # the energy guard never trips in these runs and a guard does not change a trajectory: the same runs twice
@@ -88,7 +88,7 @@ def test_a_setting_that_changes_nothing_is_never_outside(study):
 def test_second_call_reruns_nothing(study, monkeypatch, capsys):
     root, argv, _ = study
     before = (root / "report" / "accuracy.md").read_text()
-    monkeypatch.setattr(mixerlab.sweep, "_client", _no_cluster)
+    monkeypatch.setattr(mixerlab.studies.sweep, "_client", _no_cluster)
     assert main(argv) == 0
     assert "16 jobs (0 run now, 16 finished before): 16 ok" in capsys.readouterr().out
     after = (root / "report" / "accuracy.md").read_text()
@@ -119,7 +119,7 @@ def test_verdict_against_two_points():
     (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers sizes the local cluster"),
 ])
 def test_bad_options_are_one_line_exit_2_and_start_nothing(argv, wanted, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(mixerlab.sweep, "_client", _no_cluster)
+    monkeypatch.setattr(mixerlab.studies.sweep, "_client", _no_cluster)
     assert main(["bench", "accuracy", *argv, "--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and wanted in err[0], err

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixerlab import bedcache
-from mixerlab.config import Config
+from mixerlab.io import bedcache
+from mixerlab.settings.config import Config
 from mixerlab.io import load_checkpoint, read_run
 from mixerlab.protocol import OBSERVABLES, SETTLE
 

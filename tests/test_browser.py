@@ -35,7 +35,7 @@ def free_port() -> int:
 
 @pytest.fixture(scope="module")
 def lab():
-    from mixerlab.serve import serve
+    from mixerlab.lab.serve import serve
 
     # smoke: ~430 particles, so the software WebGL of headless chromium keeps up
     lab = serve(SMOKE, port=free_port(), overrides=["protocol.settle_s=0.01"], bed_cache=None, block=False,

@@ -9,9 +9,9 @@ import pytest
 import taichi as ti
 
 from mixerlab import Simulator
-from mixerlab.budget import cell_count, check_disk, check_memory, field_bytes_per_particle, memory_bytes
-from mixerlab.config import Config, ConfigError
-from mixerlab.scene import Scene
+from mixerlab.model.budget import cell_count, check_disk, check_memory, field_bytes_per_particle, memory_bytes
+from mixerlab.settings.config import Config, ConfigError
+from mixerlab.model.scene import Scene
 
 SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
 

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from mixerlab.cli import main
-from mixerlab.config import Config
+from mixerlab.settings.config import Config
 from mixerlab.io import load_checkpoint, read_run
-from mixerlab.protocol import OBSERVABLES, RECOLOUR, SETTLE, STAGES, colour_labels
+from mixerlab.analysis.labels import colour_labels
+from mixerlab.protocol import OBSERVABLES, RECOLOUR, SETTLE, STAGES
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 SMOKE = str(PRESETS / "smoke.toml")

@@ -73,18 +73,18 @@ def test_reproduce_reuses_finished_runs_and_resumes_unfinished_ones(tmp_path, mo
     import time
     from pathlib import Path
 
-    import mixerlab.commands
+    import mixerlab.cli.reproduce
     from mixerlab.io import read_run
-    from mixerlab.reproduce import run_is_complete
+    from mixerlab.runner.status import run_is_complete
 
     presets, runs = tmp_path / "presets", tmp_path / "runs"
     presets.mkdir()
     runs.mkdir()
-    smoke = (Path(mixerlab.commands.PRESET_DIR) / "smoke.toml").read_text()
+    smoke = (Path(mixerlab.cli.reproduce.PRESET_DIR) / "smoke.toml").read_text()
     for impeller in ("blade", "disc"):
         text = smoke.replace('name = "smoke"', f'name = "fast-{impeller}-quadrants"')
         (presets / f"fast-{impeller}-quadrants.toml").write_text(text.replace('type = "blade"', f'type = "{impeller}"'))
-    monkeypatch.setattr(mixerlab.commands, "PRESET_DIR", presets)
+    monkeypatch.setattr(mixerlab.cli.reproduce, "PRESET_DIR", presets)
     blade, disc = runs / "fast-blade-quadrants.h5", runs / "fast-disc-quadrants.h5"
     assert main(["run", str(presets / "fast-blade-quadrants.toml"), "--out", str(blade), "--quiet", "--no-bed-cache"]) == 0
     finished = blade.stat().st_mtime_ns

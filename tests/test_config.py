@@ -4,10 +4,11 @@ from pathlib import Path
 
 import pytest
 
-from mixerlab import presets_doc
-from mixerlab.config import Config, ConfigError, smallest_collision_time
+from mixerlab.report import preset_docs as presets_doc
+from mixerlab.settings.config import Config, ConfigError
+from mixerlab.settings.contact import smallest_collision_time
 from mixerlab.protocol import Schedule
-from mixerlab.scene import Scene
+from mixerlab.model.scene import Scene
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 SMOKE = PRESETS / "smoke.toml"
@@ -137,7 +138,7 @@ def test_classroom_and_smoke_sizes():
 
 def test_presets_doc_is_generated_from_the_config():
     doc = presets_doc.DOC.read_text()
-    assert doc == presets_doc.generate(), "docs/PRESETS.md is stale: run python -m mixerlab.presets_doc"
+    assert doc == presets_doc.generate(), "docs/PRESETS.md is stale: run python -m mixerlab.report.preset_docs"
     for key, _, _ in presets_doc._rows(Config):
         assert f"`{key}`" in doc
 

@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import mixerlab.controller
-from mixerlab.config import ConfigError
-from mixerlab.controller import Controller, blade_intrusions
-from mixerlab.scene import Blade, Disc
-from mixerlab.simulator import SimulationError
+import mixerlab.lab.scenes
+from mixerlab.settings.config import ConfigError
+from mixerlab.lab.controller import Controller
+from mixerlab.lab.scenes import blade_intrusions
+from mixerlab.model.scene import Blade, Disc
+from mixerlab.engine.simulator import SimulationError
 
 SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
 FAST = ["protocol.settle_s=0.01"]  # a short settle: these tests are about the controller
@@ -38,8 +39,8 @@ def test_latest_request_wins_under_concurrent_threads():
         c.set_rpm(10)
         c.set_rpm(20)
         c.set_colouring("annuli")
-        c.set_colouring("height")
-        assert c.pending()["rpm"] == 20.0 and c.pending()["colouring"] == "height"
+        c.set_colouring("layers")
+        assert c.pending()["rpm"] == 20.0 and c.pending()["colouring"] == "layers"
 
         threads, per_thread = 8, 300
         last = {}
@@ -156,7 +157,7 @@ def test_refused_rebuild_keeps_the_old_scene_running(ctrl, monkeypatch):
     def refuse(*args, **kwargs):
         raise ConfigError("scene: refused by the Simulator (test)")
 
-    monkeypatch.setattr(mixerlab.controller, "Simulator", refuse)  # the new Simulator refuses the scene
+    monkeypatch.setattr(mixerlab.lab.scenes, "Simulator", refuse)  # the new Simulator refuses the scene
     ctrl.pause()
     ctrl.rebuild(count=150)
     snap = ctrl.wait_for(lambda s: "(test)" in s.status["warning"], 60)

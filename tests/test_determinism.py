@@ -2,7 +2,7 @@
 import numpy as np
 
 from mixerlab import Blade, Scene, Simulator
-from mixerlab.config import Config, ParticlesConfig, ShellConfig
+from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
 
 
 def _dense_bed():

@@ -138,7 +138,7 @@ def test_overlapping_start_is_refused():
 
 
 def test_energy_budget_flags_a_gain_without_input():
-    from mixerlab.guards import EnergyBudget
+    from mixerlab.engine.guards import EnergyBudget
 
     sim = Simulator(_pair(particle_particle=Material(restitution=0.9, friction=0.0)))
     budget = EnergyBudget(sim)
@@ -153,8 +153,8 @@ def test_energy_budget_flags_a_gain_without_input():
 
 def test_impeller_work_accounts_for_energy_gain():
     """A blade accelerating a bed: kinetic + potential energy gained never exceeds the impeller's work."""
-    from mixerlab.config import Config, ParticlesConfig, ShellConfig
-    from mixerlab.guards import EnergyBudget
+    from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
+    from mixerlab.engine.guards import EnergyBudget
 
     config = Config(shell=ShellConfig(radius_m=0.01, height_m=0.03), particles=ParticlesConfig(count=300, bed_depth_m=0.005))
     sim = Simulator(Scene.from_config(config).replace(rpm=0.0))

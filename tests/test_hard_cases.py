@@ -6,7 +6,7 @@ guard tripped: no NaN, no escaped particle, every overlap under 10 % of d, the e
 """
 import pytest
 
-from mixerlab.stability import run_named
+from mixerlab.studies.stability import run_named
 
 
 def _assert_stable(r):
@@ -48,7 +48,7 @@ def test_dt_refusal_names_tc_and_dt():
     """t_c of the lightest pair: two 2.9 mm spheres (2500 kg/m^3, k_n = 2000 N/m, e = 0.9)."""
     import math
 
-    from mixerlab.config import collision_time
+    from mixerlab.settings.contact import collision_time
 
     m = 2500 * math.pi / 6 * 0.0029**3
     t_c = collision_time(2000.0, 0.9, m / 2)

@@ -9,9 +9,10 @@ import h5py
 import numpy as np
 import pytest
 
-from mixerlab.frame import Frame
-from mixerlab.io.runfile import (RunWriter, _series, clear_writer_flags, count_frames, read_run, rebuild_run,
-                                 run_provenance)
+from mixerlab.model.frame import Frame
+from mixerlab.io.repair import rebuild_run
+from mixerlab.io.runfile import _series, count_frames, read_run, run_provenance
+from mixerlab.io.writer import RunWriter, clear_writer_flags
 
 N = 4
 RADIUS = np.linspace(1e-3, 2e-3, N)
@@ -142,7 +143,7 @@ WRITER = """
 import sys, time
 sys.path.insert(0, {tests!r})
 from test_io_runfile import RADIUS, PARAMS, PROV, make_frame
-from mixerlab.io.runfile import RunWriter
+from mixerlab.io.writer import RunWriter
 w = RunWriter({path!r}, radius=RADIUS, parameters=PARAMS, provenance=PROV, observables=["mix_index", "power"])
 k = 0
 while True:
@@ -202,7 +203,7 @@ LIMITED_WRITER = """
 import errno, os, resource, sys
 sys.path.insert(0, {tests!r})
 from test_io_runfile import RADIUS, PARAMS, PROV, make_frame
-from mixerlab.io.runfile import RunWriter
+from mixerlab.io.writer import RunWriter
 w = RunWriter({path!r}, radius=RADIUS, parameters=PARAMS, provenance=PROV, observables=["mix_index", "power"])
 limit = os.path.getsize({path!r}) + 100_000  # SIGXFSZ: Python ignores it, so writes past it get EFBIG
 resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))

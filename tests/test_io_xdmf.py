@@ -4,8 +4,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from mixerlab.frame import Frame
-from mixerlab.io.runfile import RunWriter, read_run
+from mixerlab.model.frame import Frame
+from mixerlab.io import RunWriter, read_run
 from mixerlab.io.xdmf import write_xdmf
 
 N = 5

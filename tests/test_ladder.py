@@ -1,5 +1,5 @@
 """The ladder table: every rung's summary side by side, missing and incomplete rungs said as such."""
-from mixerlab.ladder import table
+from mixerlab.report.ladder import table
 
 
 def _summary(impeller, complete=True, pct=50.0):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from mixerlab import Material, Scene, Simulator
-from mixerlab.config import Config, ParticlesConfig, ShellConfig
+from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
 
 
 def _dense(rng, n=3000, box=0.016):
@@ -92,7 +92,7 @@ def test_reordering_at_every_rebuild_keeps_every_spring():
     for every in (1, 0):
         sim = Simulator(bed.replace(reorder_every=every), precision="float64")
         sim.step(300)
-        runs.append((sim.frame(), sim._ids, sim.diagnostics()))
+        runs.append((sim.frame(), sim.ids, sim.diagnostics()))
     (a, ids_a, d), (b, ids_b, _) = runs
     assert d["rebuilds"] > 50 and d["contacts"] > 400 and not np.array_equal(ids_a, ids_b)
     np.testing.assert_allclose(a.v, b.v, rtol=0, atol=1e-9 * np.abs(b.v).max())
@@ -200,7 +200,7 @@ def test_a_row_that_is_exactly_full_keeps_every_neighbour():
     common = dict(radii=radius, floor=False, gravity=(0, 0, 0), particle_particle=Material(friction=0.0),
                   domain_lo=(0, 0, 0), domain_hi=(0.016, 0.016, 0.016), overlap_limit=1.0)
     probe = Simulator(Scene.from_arrays(x, **common), precision="float64")
-    longest = int(probe.state.nbr_n.to_numpy()[probe._cur].max())
+    longest = int(probe.state.nbr_n.to_numpy()[probe.list_buffer].max())
     assert int(probe.state.rev_n.to_numpy().max()) <= longest  # the reverse rows fit too: no growth
     sim = Simulator(Scene.from_arrays(x, max_neighbours=longest, **common), precision="float64")
     assert sim.state.nbr.shape[2] == longest  # the largest row is exactly full

@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixerlab.config import Config
-from mixerlab.fill import fill_shell
+from mixerlab.settings.config import Config
+from mixerlab.model.fill import fill_shell
 from mixerlab.io import read_run
-from mixerlab.protocol import FILL, RECOLOUR, RUN, SETTLE, SPINUP, Protocol, Schedule, colour_labels, measure_bed
-from mixerlab.scene import Scene
-from mixerlab.simulator import Simulator
+from mixerlab.analysis.bed import measure_bed
+from mixerlab.analysis.labels import colour_labels
+from mixerlab.protocol import FILL, RECOLOUR, RUN, SETTLE, SPINUP, Protocol, Schedule
+from mixerlab.model.scene import Scene
+from mixerlab.engine.simulator import Simulator
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 

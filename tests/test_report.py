@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from mixerlab.config import Config, ProtocolConfig, ShellConfig
-from mixerlab.frame import Frame
+from mixerlab.settings.config import Config, ProtocolConfig, ShellConfig
+from mixerlab.model.frame import Frame
 from mixerlab.io import RunWriter
 from mixerlab.protocol import RECOLOUR, RUN
-from mixerlab.reproduce import analyze
+from mixerlab.report.reproduction import analyze
 
 
 def _rigid_run(path, spin=3.0, frames=80, frame_dt=0.05, protocol=ProtocolConfig()):

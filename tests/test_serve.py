@@ -9,8 +9,8 @@ import sys
 import pytest
 
 from mixerlab.app.server import DEFAULT_PORT, LabServer
-from mixerlab.controller import Controller
-from mixerlab.serve import PRESET_DIR
+from mixerlab.lab.controller import Controller
+from mixerlab.lab.serve import PRESET_DIR
 
 
 def serve_cli(*args: str) -> subprocess.CompletedProcess:

@@ -15,23 +15,19 @@ from pathlib import Path
 
 import pytest
 
-import mixerlab.commands
-import mixerlab.sweep
-from mixerlab.cli import Subcommand, main
-from mixerlab.reproduce import run_is_complete
-from mixerlab.stats import mean_interval, t_quantile, welch_difference
-from mixerlab.sweep import Sweep, point_rows
+import mixerlab.studies.sweep
+from mixerlab.cli import main
+from mixerlab.runner.status import run_is_complete
+from mixerlab.analysis.stats import mean_interval, t_quantile, welch_difference
+from mixerlab.studies.sweep import Sweep, point_rows
 
 DASK = Path(sys.executable).parent / "dask"
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def sweep(*argv) -> int:
-    """`mixerlab sweep ARGV` through mixerlab.cli.main, with the subcommand registered for the call."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setitem(mixerlab.commands.SUBCOMMANDS, "sweep",
-                   Subcommand("sweep", mixerlab.sweep.add_arguments, mixerlab.sweep.command))
-        return main(["sweep", *map(str, argv)])
+    """`mixerlab sweep ARGV` through mixerlab.cli."""
+    return main(["sweep", *map(str, argv)])
 
 
 def _no_cluster(*_):
@@ -73,7 +69,7 @@ def test_second_sweep_reruns_nothing(smoke_dt, monkeypatch, capsys, tmp_path):
     out, _ = smoke_dt
     runs = sorted((out / "runs").iterdir())
     stamps = [p.stat().st_mtime_ns for p in runs]
-    monkeypatch.setattr(mixerlab.sweep, "_client", _no_cluster)
+    monkeypatch.setattr(mixerlab.studies.sweep, "_client", _no_cluster)
     assert sweep("smoke-dt", "--out", out) == 0
     assert "4 jobs (0 run now, 4 finished before): 4 ok" in capsys.readouterr().out
     assert sorted((out / "runs").iterdir()) == runs and [p.stat().st_mtime_ns for p in runs] == stamps
@@ -194,7 +190,7 @@ def test_bad_sweep_file_is_one_line_exit_2_and_starts_nothing(case, tmp_path, mo
     text, *wanted = BAD[case]
     path = tmp_path / "bad.toml"
     path.write_text(text)
-    monkeypatch.setattr(mixerlab.sweep, "_client", _no_cluster)
+    monkeypatch.setattr(mixerlab.studies.sweep, "_client", _no_cluster)
     assert sweep(path, "--out", tmp_path / "out") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("mixerlab sweep: ") and all(w in err[0] for w in wanted), err

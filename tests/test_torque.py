@@ -11,11 +11,11 @@ import pytest
 
 from mixerlab import Blade, Disc, Scene, Shell, Simulator
 from mixerlab.app.server import status_markdown
-from mixerlab.config import Config
-from mixerlab.controller import Controller
+from mixerlab.settings.config import Config
+from mixerlab.lab.controller import Controller
 from mixerlab.io import read_run
 from mixerlab.protocol import OBSERVABLES, RUN, SETTLE, Protocol
-from mixerlab.reproduce import analyze
+from mixerlab.report.reproduction import analyze
 
 R = 0.00075
 G = 9.81

@@ -30,7 +30,7 @@ ROOT = HERE.parent.parent
 sys.path.insert(0, str(HERE.parent))  # benchmarks/ (throughput.py)
 
 import throughput  # noqa: E402
-from mixerlab.scene import Blade, Material, Scene  # noqa: E402
+from mixerlab.model.scene import Blade, Material, Scene  # noqa: E402
 
 DEFAULT_WORKDIR = ROOT / ".cache" / "peers" / "liggghts"
 PARTICLES = 35000

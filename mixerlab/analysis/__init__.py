@@ -20,7 +20,7 @@ from .mixing import (
     segregated_cov,
 )
 from .signals import as_impeller_multiple, dominant_frequency
-from ..units import rad_s_to_rpm, rpm_to_rad_s
+from mixerlab.settings.units import rad_s_to_rpm, rpm_to_rad_s
 
 __all__ = [
     "MixingState",

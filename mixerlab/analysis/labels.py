@@ -4,7 +4,13 @@ All functions take positions x (N, 3) [m] and return int32 labels (N,).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from mixerlab.settings.config import COLOURINGS
+
+COLOUR_CLASSES = 4  # colour classes of the protocol's colourings
 
 
 def quadrant_labels(x: np.ndarray, angle0: float = 0.0) -> np.ndarray:
@@ -38,3 +44,20 @@ def layer_labels(x: np.ndarray, n: int = 4, z_top: float | None = None) -> np.nd
     z = np.asarray(x, dtype=float)[:, 2]
     top = z.max() if z_top is None else z_top
     return np.clip(np.floor(n * z / top), 0, n - 1).astype(np.int32)
+
+
+def colour_labels(colouring: str, x: np.ndarray, shell_radius_m: float, bed_depth_m: float,
+                  impeller_angle: float) -> np.ndarray:
+    """COLOUR_CLASSES colour classes (N,) int32 by position x (N, 3) [m].
+
+    quadrants: azimuthal sectors starting at the impeller angle [rad] (a blade lies on a sector
+    boundary); annuli: equal-area rings of the shell; layers: equal-height slices of the bed of
+    depth bed_depth_m [m] (particles above it join the top layer).
+    """
+    if colouring == "quadrants":
+        return quadrant_labels(x, math.fmod(impeller_angle, 2.0 * math.pi))
+    if colouring == "annuli":
+        return annulus_labels(x, shell_radius_m, COLOUR_CLASSES)
+    if colouring == "layers":
+        return layer_labels(x, COLOUR_CLASSES, z_top=bed_depth_m)
+    raise ValueError(f"colouring '{colouring}' is not one of {', '.join(COLOURINGS)}")

@@ -1,7 +1,9 @@
 """Run files (H5MD + SWMR), their XDMF sidecars, atomic checkpoints, and the lock of a run file."""
 from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint, temporaries
 from mixerlab.io.lock import RunFileLocked, RunLock
-from mixerlab.io.runfile import Run, RunWriter, clear_writer_flags, read_run, rebuild_run, run_provenance
+from mixerlab.io.repair import rebuild_run
+from mixerlab.io.runfile import Run, read_run, run_provenance
+from mixerlab.io.writer import RunWriter, clear_writer_flags
 from mixerlab.io.xdmf import write_xdmf
 
 __all__ = ["Run", "RunFileLocked", "RunLock", "RunWriter", "clear_writer_flags", "load_checkpoint", "read_run",

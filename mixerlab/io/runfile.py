@@ -32,9 +32,7 @@ from __future__ import annotations
 import io
 import json
 import os
-import shutil
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
@@ -43,7 +41,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from mixerlab.frame import Frame
+from mixerlab.model.frame import Frame
 
 FORMAT = "mixerlab-run"
 FORMAT_VERSION = 1
@@ -54,115 +52,6 @@ _VECTORS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-1"}
 _BUILTIN_OBSERVABLES = {"impeller_angle": "rad", "rpm": "rev min-1"}
 _SCALAR_CHUNK = 1024
 _SIGNATURE = b"\x89HDF\r\n\x1a\n"
-
-
-class RunWriter:
-    """Append Frames to an H5MD run file; use as a context manager.
-
-    ``RunWriter(path, ...)`` creates a new file; ``RunWriter.append_to(path)`` reopens one to resume.
-    ``observables`` names the extra scalar per-frame series (float64) given to ``write_frame``.
-    """
-
-    def __init__(self, path: str | os.PathLike, *, radius: np.ndarray, parameters: dict,
-                 provenance: dict, observables: Sequence[str] = (), overwrite: bool = False):
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path} already exists; pass --overwrite to replace it or --resume to continue it")
-        radius = np.asarray(radius, dtype=np.float32)
-        if radius.ndim != 1 or radius.size == 0:
-            raise ValueError(f"radius must be a non-empty (N,) array, got shape {radius.shape}")
-        names = list(observables)
-        bad = [n for n in names if not n or "/" in n or n in _BUILTIN_OBSERVABLES]
-        if bad or len(set(names)) != len(names):
-            raise ValueError(f"observable names must be unique, non-empty, without '/' and not "
-                             f"{sorted(_BUILTIN_OBSERVABLES)}: {names}")
-        reserved = {"provenance_json", "mixerlab_format", "mixerlab_format_version"} & provenance.keys()
-        if reserved:
-            raise ValueError(f"provenance keys {sorted(reserved)} are reserved")
-        image = io.BytesIO()
-        with h5py.File(image, "w", libver="latest") as f:
-            _create_layout(f, radius, parameters, provenance, names)
-        with open(path, "wb") as fh:
-            try:
-                fh.write(image.getbuffer())
-                fh.flush()
-            except BaseException:
-                path.unlink()  # no half-written run file
-                raise
-        self._attach(*_open_for_writing(path))
-
-    @classmethod
-    def append_to(cls, path: str | os.PathLike, *, after_step: int | None = None) -> RunWriter:
-        """Reopen an existing run file to append frames (resume).
-
-        Incomplete frames left by a killed writer are dropped, and with ``after_step`` so are the
-        frames with step > after_step (those recorded after the checkpoint being resumed).
-        No other process may be writing the file.
-        """
-        path = Path(path)
-        clear_writer_flags(path)
-        writer = cls.__new__(cls)
-        writer._attach(*_open_for_writing(path, after_step))
-        return writer
-
-    def _attach(self, f: h5py.File, n_frames: int) -> None:
-        self._f = f
-        self._failed = False
-        self.path = Path(f.filename)
-        self.n_frames = n_frames
-        self.n_particles = int(f[f"{_PARTICLES}/radius"].shape[0])
-        self._particles = {name: f[f"{_PARTICLES}/{name}/value"] for name in (*_VECTORS, "label")}
-        self._observables = {name: g["value"] for name, g in f["observables"].items()}
-
-    @property
-    def observables(self) -> list[str]:
-        """Names of the extra observables accepted by write_frame."""
-        return [n for n in self._observables if n not in _BUILTIN_OBSERVABLES]
-
-    def write_frame(self, frame: Frame, observables: dict[str, float] | None = None) -> None:
-        """Append one frame, then flush. Observables not given are written as NaN."""
-        obs = dict(observables or {})
-        unknown = sorted(obs.keys() - set(self.observables))
-        if unknown:
-            raise ValueError(f"unknown observables {unknown}; the file was created with {self.observables}")
-        n = self.n_particles
-        for name, arr, shape in (("x", frame.x, (n, 3)), ("v", frame.v, (n, 3)),
-                                 ("omega", frame.omega, (n, 3)), ("labels", frame.labels, (n,))):
-            if np.shape(arr) != shape:
-                raise ValueError(f"frame.{name} has shape {np.shape(arr)}, expected {shape}")
-        obs |= {"impeller_angle": frame.impeller_angle, "rpm": frame.rpm}
-        rows = [(self._particles["position"], frame.x), (self._particles["velocity"], frame.v),
-                (self._particles["angular_velocity"], frame.omega), (self._particles["label"], frame.labels)]
-        rows += [(ds, obs.get(name, np.nan)) for name, ds in self._observables.items()]
-        rows += [(self._f[_STEP], frame.step), (self._f[_TIME], frame.t)]  # step/time last
-        i = self.n_frames
-        try:
-            for ds, value in rows:
-                ds.resize(i + 1, axis=0)
-                ds[i] = value
-            self._f.flush()
-        except BaseException:
-            self._failed = True
-            raise
-        self.n_frames = i + 1
-
-    def close(self) -> None:
-        """Close the file (idempotent). After a failed write it closes as far as HDF5 can, silently:
-        the write raised the error already."""
-        if not self._f.id.valid:
-            return
-        try:
-            self._f.close()
-        except (OSError, RuntimeError):
-            if not self._failed:
-                self._failed = True
-                raise
-
-    def __enter__(self) -> RunWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,59 +161,25 @@ def run_provenance(path: str | os.PathLike) -> dict:
         return json.loads(f.attrs["provenance_json"])
 
 
-def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
-    """Rewrite a run file no process is writing from what can still be read of it (e.g. one truncated
-    by a full disk, which HDF5 will not reopen for writing): its frames with step <= after_step, up to
-    the first one that is not wholly inside the file or cannot be read. Returns how many were kept.
-
-    The copy is written beside it as a hidden `.NAME.XXXXXXXX.tmp`, then replaces it. ValueError,
-    with nothing written, if not even the first frame can be read; OSError if the copy cannot be written.
-    """
-    path = Path(path)
-    with _open_stopped(path) as (f, size):
-        try:
-            n, radius = count_frames(f), f[f"{_PARTICLES}/radius"][:]
-            header = {"parameters": json.loads(f["parameters"].attrs["config_json"]),
-                      "provenance": json.loads(f.attrs["provenance_json"]),
-                      "observables": [name for name in f["observables"] if name not in _BUILTIN_OBSERVABLES]}
-        except (OSError, RuntimeError, KeyError) as exc:
-            raise ValueError(str(exc)) from None
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            with RunWriter(tmp, radius=radius, overwrite=True, **header) as writer:
-                for i in range(n):
-                    try:
-                        frame, observables = _stored_frame(f, i, radius, size)
-                    except (OSError, RuntimeError, ValueError):
-                        break
-                    if frame.step > after_step:
-                        break
-                    writer.write_frame(frame, observables)
-            if writer.n_frames == 0:
-                raise ValueError("not even its first frame can be read")
-            shutil.copymode(path, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-    return writer.n_frames
+def count_frames(f: h5py.File) -> int:
+    """Number of complete frames: the shortest per-frame dataset."""
+    return min(ds.shape[0] for ds in _series(f))
 
 
-def _stored_frame(f: h5py.File, i: int, radius: np.ndarray, size: int) -> tuple[Frame, dict[str, float]]:
-    """(frame i, its extra observables); ValueError if its data is not wholly in the file's first size
-    bytes (a truncated file reads as zeros past its end, without an error)."""
-    series = _series(f)
-    for ds in series:
-        info = ds.id.get_chunk_info_by_coord((i, *[0] * (ds.ndim - 1)))
-        if info.byte_offset is None or info.byte_offset + info.size > size:
-            raise ValueError(f"frame {i} of {ds.name} is not in the file")
-    p = f[_PARTICLES]
-    obs = {name: float(g["value"][i]) for name, g in f["observables"].items()}
-    frame = Frame(t=float(f[_TIME][i]), step=int(f[_STEP][i]), x=p["position/value"][i], v=p["velocity/value"][i],
-                  omega=p["angular_velocity/value"][i], radius=radius, labels=p["label/value"][i],
-                  impeller_angle=obs.pop("impeller_angle"), rpm=obs.pop("rpm"))
-    return frame, obs
+def _series(f: h5py.File) -> list[h5py.Dataset]:
+    """Every per-frame dataset (first axis unlimited), each once."""
+    found = []
+    f.visititems(lambda _, obj: found.append(obj)
+                 if isinstance(obj, h5py.Dataset) and obj.maxshape[:1] == (None,) else None)
+    return found
+
+
+def _check_format(f: h5py.File, path) -> None:
+    if f.attrs.get("mixerlab_format") != FORMAT:
+        raise ValueError(f"{path} is not a MixerLab run file")
+    if f.attrs["mixerlab_format_version"] > FORMAT_VERSION:
+        raise ValueError(f"{path} has run file format version {f.attrs['mixerlab_format_version']}, "
+                         f"newer than this MixerLab's {FORMAT_VERSION}")
 
 
 @contextmanager
@@ -378,47 +233,6 @@ class _StoppedFile(io.RawIOBase):
         super().close()
 
 
-def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.File, int]:
-    """(file, frames): a run file opened for SWMR appends without a chunk cache (see the module
-    docstring), cut to its complete frames with step <= after_step."""
-    f = h5py.File(path, "r+", libver="latest", rdcc_nbytes=0)
-    try:
-        _check_format(f, path)
-        n = count_frames(f)
-        if after_step is not None:
-            n = int(np.searchsorted(f[_STEP][:n], after_step, side="right"))
-        for ds in _series(f):
-            ds.resize(n, axis=0)
-        f.swmr_mode = True
-    except BaseException:
-        f.close()
-        raise
-    return f, n
-
-
-def count_frames(f: h5py.File) -> int:
-    """Number of complete frames: the shortest per-frame dataset."""
-    return min(ds.shape[0] for ds in _series(f))
-
-
-def clear_writer_flags(path: str | os.PathLike) -> bool:
-    """Clear the 'open for (SWMR) write' superblock flags a killed writer leaves (like ``h5clear -s``).
-
-    Until then plain HDF5 opens (h5py.File(path), HDFView) refuse the file; SWMR readers such as
-    read_run do not need this. Only call it when no writer is alive. Returns True if flags were set.
-    """
-    with open(path, "r+b") as fh:
-        block, _ = _closed_superblock(fh, path)
-        fh.seek(0)
-        if fh.read(len(block)) == block:
-            return False
-        fh.seek(0)
-        fh.write(block)
-        fh.flush()
-        os.fsync(fh.fileno())
-    return True
-
-
 def _closed_superblock(fh, path) -> tuple[bytes, int]:
     """(the superblock through its checksum with the writer flags cleared, the end-of-file address it
     records); (b"", 0) for versions 0 and 1, which have neither. ValueError if it is not HDF5's."""
@@ -435,95 +249,6 @@ def _closed_superblock(fh, path) -> tuple[bytes, int]:
     block[11] = 0
     base, eof = (int.from_bytes(block[12 + k * size:12 + (k + 1) * size], "little") for k in (0, 2))
     return bytes(block) + _lookup3(bytes(block)).to_bytes(4, "little"), base + eof
-
-
-def _create_layout(f: h5py.File, radius: np.ndarray, parameters: dict, provenance: dict,
-                   observables: list[str]) -> None:
-    n = radius.shape[0]
-    f.attrs["mixerlab_format"] = FORMAT
-    f.attrs["mixerlab_format_version"] = FORMAT_VERSION
-    f.attrs["provenance_json"] = json.dumps(provenance, default=_json_default)
-    for key, value in provenance.items():
-        f.attrs[key] = _attr_value(value)
-    h5md = f.create_group("h5md")
-    h5md.attrs["version"] = np.array([1, 1], dtype=np.int32)
-    h5md.create_group("author").attrs["name"] = "mixerlab"
-    creator = h5md.create_group("creator")
-    creator.attrs["name"] = "mixerlab"
-    creator.attrs["version"] = str(provenance.get("version", "unknown"))
-
-    params = f.create_group("parameters")
-    params.attrs["config_json"] = json.dumps(parameters, default=_json_default)
-    _write_nested(params, parameters)
-
-    particles = f.create_group(_PARTICLES)
-    box = particles.create_group("box")
-    box.attrs["dimension"] = 3
-    box.attrs["boundary"] = ["none"] * 3
-    particles.create_dataset("radius", data=radius).attrs["unit"] = "m"
-    particles.create_dataset("id", data=np.arange(n, dtype=np.int32))
-    step = f.create_dataset(_STEP, (0,), maxshape=(None,), chunks=(_SCALAR_CHUNK,), dtype=np.int64)
-    time = f.create_dataset(_TIME, (0,), maxshape=(None,), chunks=(_SCALAR_CHUNK,), dtype=np.float64)
-    time.attrs["unit"] = "s"
-
-    def series(group: str, tail: tuple, dtype, chunks: tuple, unit: str | None) -> None:
-        g = f.require_group(group)
-        value = g.create_dataset("value", (0, *tail), maxshape=(None, *tail), chunks=chunks, dtype=dtype)
-        if unit:
-            value.attrs["unit"] = unit
-        if "step" not in g:
-            g["step"], g["time"] = step, time  # hard links
-
-    for name, unit in _VECTORS.items():
-        series(f"{_PARTICLES}/{name}", (n, 3), np.float32, (1, n, 3), unit)
-    series(f"{_PARTICLES}/label", (n,), np.int32, (1, n), None)
-    for name in (*_BUILTIN_OBSERVABLES, *observables):
-        series(f"observables/{name}", (), np.float64, (_SCALAR_CHUNK,), _BUILTIN_OBSERVABLES.get(name))
-
-
-def _series(f: h5py.File) -> list[h5py.Dataset]:
-    """Every per-frame dataset (first axis unlimited), each once."""
-    found = []
-    f.visititems(lambda _, obj: found.append(obj)
-                 if isinstance(obj, h5py.Dataset) and obj.maxshape[:1] == (None,) else None)
-    return found
-
-
-def _check_format(f: h5py.File, path) -> None:
-    if f.attrs.get("mixerlab_format") != FORMAT:
-        raise ValueError(f"{path} is not a MixerLab run file")
-    if f.attrs["mixerlab_format_version"] > FORMAT_VERSION:
-        raise ValueError(f"{path} has run file format version {f.attrs['mixerlab_format_version']}, "
-                         f"newer than this MixerLab's {FORMAT_VERSION}")
-
-
-def _write_nested(group: h5py.Group, config: dict) -> None:
-    """Mirror a nested dict as subgroups (dicts) and attributes (everything else), for HDFView."""
-    for key, value in config.items():
-        if isinstance(value, dict):
-            _write_nested(group.create_group(str(key)), value)
-        else:
-            group.attrs[str(key)] = _attr_value(value)
-
-
-def _attr_value(value):
-    """An HDF5-storable form: scalars and strings as is, flat numeric/str lists as arrays, else JSON."""
-    if isinstance(value, (bool, float, str, np.generic)) or (isinstance(value, int) and -2**63 <= value < 2**63):
-        return value
-    if isinstance(value, (list, tuple)) and value:
-        if all(isinstance(v, str) for v in value):
-            return list(value)
-        if all(isinstance(v, (bool, int, float)) for v in value):
-            arr = np.asarray(value)
-            if arr.dtype.kind in "biuf":
-                return arr
-    return json.dumps(value, default=_json_default)
-
-
-def _json_default(obj):
-    if isinstance(obj, (np.generic, np.ndarray)):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
 def _lookup3(data: bytes, initval: int = 0) -> int:

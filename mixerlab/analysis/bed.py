@@ -1,0 +1,55 @@
+"""The settled bed's depth [m] and solids fraction, from particle positions and radii (numpy)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BedMeasure:
+    """depth_m [m]: height where the cross-section solids fraction falls to half its bulk value;
+    solids_fraction: mean solids fraction of the bulk (one diameter above the floor to two below
+    the top of the particles), averaged over the whole shell cross-section."""
+
+    depth_m: float
+    solids_fraction: float
+
+
+def solids_profile(x: np.ndarray, radius: np.ndarray, area_m2: float, dz_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Solids fraction of horizontal slabs of thickness dz_m [m] from the floor up, counting the
+    exact slice of every sphere in each slab. Returns slab centres [m] and fractions, each (S,)."""
+    z, r = np.asarray(x, float)[:, 2], np.asarray(radius, float)
+    edges = np.arange(0.0, float((z + r).max()) + 4 * dz_m, dz_m)  # the top slabs stay empty
+    below = np.zeros(len(edges))  # particle volume below each edge [m^3]
+    chunk = 16384  # particles at a time: bounds the (chunk, S) temporaries to a few MB
+    for lo in range(0, len(z), chunk):
+        zc, rc = z[lo:lo + chunk, None], r[lo:lo + chunk, None]
+        s = np.clip((edges[None, :] - zc) / rc, -1.0, 1.0)  # edge height over radius, from the centre
+        below += (math.pi / 3.0 * rc**3 * (1.0 + s) ** 2 * (2.0 - s)).sum(axis=0)
+    return 0.5 * (edges[1:] + edges[:-1]), np.diff(below) / (area_m2 * dz_m)
+
+
+def measure_bed(x: np.ndarray, radius: np.ndarray, shell_radius_m: float) -> BedMeasure:
+    """Bed depth [m] and bulk solids fraction of particles at x (N, 3) [m] with radii (N,) [m].
+
+    The solids-fraction profile over the shell cross-section (slabs of a quarter diameter,
+    smoothed over one diameter) is averaged over the bulk band; the depth is the highest height
+    at which the smoothed profile is still half that bulk value (linear between slabs). Robust to
+    the floor's layering, a rough or heaped surface, and a few particles thrown clear.
+    """
+    r = np.asarray(radius, float)
+    d = 2.0 * float(r.mean())
+    dz = d / 4.0
+    centres, phi = solids_profile(x, r, math.pi * shell_radius_m**2, dz)
+    smooth = np.convolve(phi, np.full(4, 0.25), mode="same")
+    top = float(np.percentile(np.asarray(x, float)[:, 2] + r, 99))
+    band = (centres >= d) & (centres <= top - 2.0 * d)
+    if not band.any():  # a bed only a few diameters deep
+        band = centres <= 0.5 * top
+    bulk = float(phi[band].mean())
+    half = 0.5 * bulk
+    k = int(np.nonzero(smooth >= half)[0][-1])
+    depth = centres[k] + dz * (smooth[k] - half) / (smooth[k] - smooth[k + 1])
+    return BedMeasure(depth_m=float(depth), solids_fraction=bulk)

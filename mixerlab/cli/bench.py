@@ -1,0 +1,22 @@
+"""`mixerlab bench accuracy`: speed against error over seed ensembles (docs/ACCURACY.md)."""
+from __future__ import annotations
+
+import argparse
+
+from mixerlab.cli.subcommand import Subcommand
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from mixerlab.studies.accuracy import add_arguments
+
+    p.add_argument("what", choices=("accuracy",), help="accuracy: speed against error over seed ensembles on Dask")
+    add_arguments(p)
+
+
+def handler(args: argparse.Namespace) -> int:
+    from mixerlab.studies.accuracy import command
+
+    return command(args)
+
+
+COMMAND = Subcommand("benchmarks that print tables (accuracy: speed against error)", add_arguments, handler)

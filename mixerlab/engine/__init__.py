@@ -1,0 +1,1 @@
+"""Engine: the Taichi host side: fields, the step driver, diagnostics and guards."""

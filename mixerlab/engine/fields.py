@@ -1,0 +1,102 @@
+"""The engine's Taichi fields: Model (fixed at build), State (changes every step) and Control
+(what a slider moves). Their layout is described in docs/ARCHITECTURE.md."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import taichi as ti
+
+from mixerlab.kernels import status as st
+from mixerlab.kernels.walls import WALL_SIZE, WallKinds
+from mixerlab.settings.units import rpm_to_rad_s
+
+
+def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
+    """A field placed in `fb` (freed with it); shape () is a 0-d field."""
+    f = ti.Vector.field(vector, dtype) if vector else ti.field(dtype)
+    if shape:
+        fb.dense({1: ti.i, 2: ti.ij, 3: ti.ijk}[len(shape)], shape).place(f)
+    else:
+        fb.place(f)
+    return f
+
+
+@ti.data_oriented
+class Model:
+    """Fixed at build. Per particle: radius (N,) [m]; mass, inv_mass (N,) [kg, 1/kg]; inv_inertia (N,)
+    [1/(kg m^2)], I = 2/5 m r^2. 0-d: materials pp, pw (k_n [N/m], b_n, k_t [N/m], b_t, mu; b = 2 zeta sqrt(k), law.py);
+    wall (walls.WALL_SIZE,) where the walls are [m]; gravity (3,) [m/s^2]; skin [m]; overlap_limit;
+    grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
+    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds),
+    serial (every loop on the calling thread)."""
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds,
+                 serial: bool):
+        for name in ("radius", "mass", "inv_mass", "inv_inertia"):
+            setattr(self, name, _field(fb, fp, (n,)))
+        for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("gravity", 3), ("grid_lo", 3),
+                           ("domain_lo", 3), ("domain_hi", 3)):
+            setattr(self, name, _field(fb, fp, (), size))
+        for name in ("skin", "overlap_limit", "grid_inv"):
+            setattr(self, name, _field(fb, fp))
+        self.grid_dims = _field(fb, ti.i32, (3,))
+        self.friction, self.guards, self.walls, self.serial = friction, guards, walls, serial
+
+
+@ti.data_oriented
+class State:
+    """Changes every step. x, v, omega, force, torque (N, 3) [m, m/s, rad/s, N, N m];
+    x_ref (N, 3) positions at the last rebuild; half neighbour lists (each pair in one row) nbr (2, N, K),
+    nbr_n (2, N) and their tangential springs xi (2, N, K, 3) [m] (double-buffered); where each
+    particle is the partner, rev (N, K) and rev_n (N,), and each slot's place there rpos (N, K); the
+    pair force and n x f delivered there, rf, rc (N, K, 3) [N];
+    xi_wall (N, W, 3) [m] per wall slot; touch (N, ceil(K/32)), wall_touch (N,) int32 bits of the
+    slots that touched at the last pass (kernels/contacts.py);
+    cell list arrays; old_slot (N,) after a reorder, each slot's number in the lists until the next
+    build; status (STATUS_SIZE,) int32. Per particle, so that no two threads write one
+    place: touching (N,) pairs in its row touching at the last pass; worst (N,) largest overlap /
+    contact diameter since the host last took it; work (N,) float64 work the impeller did on it [J]
+    and angular_impulse (N,) float64 the impeller torque of its contacts (kernels/walls.py) summed
+    times dt [N m s], both since the host last took them."""
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, slots: int, wall_slots: int, cells: int, friction: bool, fp):
+        for name in ("x", "v", "omega", "force", "torque", "x_ref"):
+            setattr(self, name, _field(fb, fp, (n,), 3))
+        self.nbr = _field(fb, ti.i32, (2, n, slots))
+        self.nbr_n = _field(fb, ti.i32, (2, n))
+        history = (2, n, slots) if friction else (2, 1, 1)
+        self.xi = _field(fb, fp, history, 3)
+        self.xi_wall = _field(fb, fp, (n, wall_slots) if friction else (1, 1), 3)
+        self.touch = _field(fb, ti.i32, (n, -(-slots // 32)))
+        self.rev = _field(fb, ti.i32, (n, slots))
+        self.rev_n = _field(fb, ti.i32, (n,))
+        self.rpos = _field(fb, ti.i32, (n, slots))
+        self.rf = _field(fb, fp, (n, slots), 3)
+        self.rc = _field(fb, fp, (n, slots), 3)
+        self.wall_touch = _field(fb, ti.i32, (n,) if friction else (1,))
+        self.particle_cell = _field(fb, ti.i32, (n,))
+        self.cell_particles = _field(fb, ti.i32, (n,))
+        self.cell_count = _field(fb, ti.i32, (cells,))
+        self.cell_fill = _field(fb, ti.i32, (cells,))
+        self.cell_start = _field(fb, ti.i32, (cells + 1,))
+        self.status = _field(fb, ti.i32, (st.STATUS_SIZE,))
+        self.touching = _field(fb, ti.i32, (n,))
+        self.old_slot = _field(fb, ti.i32, (n,))
+        self.worst = _field(fb, fp, (n,))
+        self.work = _field(fb, ti.f64, (n,))
+        self.angular_impulse = _field(fb, ti.f64, (n,))
+        self.slots = slots
+
+
+@dataclass
+class Control:
+    """What a slider moves: impeller speed [rev/min], direction (+1 anticlockwise), angle [rad]."""
+
+    rpm: float = 0.0
+    direction: int = 1
+    angle: float = 0.0
+
+    @property
+    def spin(self) -> float:
+        """Signed impeller angular velocity [rad/s]."""
+        return self.direction * rpm_to_rad_s(self.rpm)

@@ -1,0 +1,179 @@
+"""The host side of a Simulator that reads and sets its state between steps: frames, diagnostics,
+the impeller's torque and power means, the max-overlap window, labels, and save/load of the whole
+state for checkpoints (bit for bit). A base of Simulator (engine/simulator.py)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mixerlab.engine import runtime
+from mixerlab.engine.errors import SimulationError
+from mixerlab.engine.fields import Control
+from mixerlab.engine.saved_lists import half_lists, slots_needed
+from mixerlab.model.frame import Frame
+from mixerlab.kernels import status as st
+
+
+class Readout:
+    """State readout and persistence of Simulator (see the module docstring)."""
+
+    # ----- control and output -------------------------------------------------------------
+    def set_rpm(self, rpm: float) -> None:
+        """Set the impeller speed [rev/min] (takes effect at the next step; no recompile)."""
+        if not math.isfinite(rpm):
+            raise ValueError(f"rpm = {rpm!r}: must be a finite number")
+        self.control.rpm = float(rpm)
+
+    def frame(self) -> Frame:
+        """A Frame of numpy copies, particles in scene order."""
+        s = self.state
+        order = self._scene_order()
+
+        def scene_order(field):
+            return field.to_numpy()[order]
+
+        return Frame(t=self.t, step=self.steps, x=scene_order(s.x), v=scene_order(s.v),
+                     omega=scene_order(s.omega), radius=self.scene.radius.copy(), labels=self.labels.copy(),
+                     impeller_angle=self.control.angle, rpm=self.control.rpm)
+
+    def diagnostics(self) -> dict:
+        """kinetic_energy [J] (translational + rotational), potential_energy [J] (gravity, zero at
+        the origin), impeller_work [J] (done on the particles since the start), max_overlap (largest
+        overlap / contact diameter since the last take_max_overlap; reading does not reset it),
+        contacts (particle pairs touching), dt_over_tc, steps_per_second (wall clock of step())."""
+        s = self.state
+        m = self.scene.mass[self._ids]
+        r = self.scene.radius[self._ids]
+        v, w = s.v.to_numpy().astype(np.float64), s.omega.to_numpy().astype(np.float64)
+        ke = 0.5 * float(np.sum(m * np.sum(v * v, axis=1))) + 0.5 * float(np.sum(0.4 * m * r * r * np.sum(w * w, axis=1)))
+        pe = -float(np.sum(m * (s.x.to_numpy().astype(np.float64) @ np.asarray(self.scene.gravity, float))))
+        return {
+            "kinetic_energy": ke,
+            "potential_energy": pe,
+            "impeller_work": self._impeller_work(),
+            "max_overlap": self.max_overlap(),
+            "contacts": int(s.touching.to_numpy().sum()),
+            "dt_over_tc": self.dt / self.t_c,
+            "steps_per_second": self._wall_steps / self._wall_seconds if self._wall_seconds > 0 else 0.0,
+            "neighbour_slots": s.slots,
+            "rebuilds": self._rebuilds,
+        }
+
+    def take_impeller_means(self) -> tuple[float, float]:
+        """Mean impeller torque [N m] and power [W] since the previous call (or the start), then reset.
+
+        The torque is about +z: what the motor supplies to turn the impeller against the particles
+        (minus their torque on it), so it is positive when they resist an impeller turning at +rpm,
+        and it is there at rest too (the bed's static load). The power is the work the impeller
+        does on the particles per second (torque x spin). Both are 0 when no step was taken since."""
+        s = self.state
+        impulse = float(s.angular_impulse.to_numpy().sum())
+        work = float(s.work.to_numpy().sum())
+        elapsed = (self.steps - self._means_step) * self.dt
+        self._work_taken += work
+        s.work.fill(0)
+        s.angular_impulse.fill(0)
+        self._means_step = self.steps
+        return (impulse / elapsed, work / elapsed) if elapsed > 0 else (0.0, 0.0)
+
+    def max_overlap(self) -> float:
+        """Largest overlap / contact diameter since the last take_max_overlap."""
+        return max(self._overlap_taken, float(self.state.worst.to_numpy().max(initial=0.0)))
+
+    def take_max_overlap(self) -> float:
+        """Largest overlap / contact diameter since the previous call, and start a new window."""
+        worst = self.max_overlap()
+        self._overlap_taken = 0.0
+        self.state.worst.fill(0)
+        return worst
+
+    def _impeller_work(self) -> float:
+        """Work done by the impeller on the particles since the start [J] (summed in a fixed order)."""
+        return self._work_taken + float(self.state.work.to_numpy().sum())
+
+    def save_state(self) -> tuple[dict, dict]:
+        """Everything needed to continue this trajectory bit for bit: (arrays, meta).
+
+        Arrays are in the internal particle order (`ids` maps it to scene order) and include the
+        neighbour lists, tangential contact history and the impeller's work and angular impulse not
+        yet taken; meta holds time, step, impeller and counters.
+        """
+        arrays = self._state_arrays()
+        arrays.update(ids=self._ids.copy(), labels=self.labels.copy())
+        meta = {"t": self.t, "steps": self.steps, "rebuilds": self._rebuilds, "angle": self.control.angle,
+                "rpm": self.control.rpm, "direction": self.control.direction,
+                "precision": self.precision, "n": self.scene.n, "means_step": self._means_step}
+        return arrays, meta
+
+    def load_state(self, arrays: dict, meta: dict) -> None:
+        """Continue from `save_state()` output of a Simulator built from the same scene."""
+        if int(meta["n"]) != self.scene.n or meta["precision"] != self.precision:
+            raise SimulationError(f"state of {meta['n']} particles in {meta['precision']} does not fit this "
+                                  f"simulator ({self.scene.n} particles in {self.precision})")
+        arrays = half_lists(arrays)
+        need = slots_needed(arrays, int(meta["rebuilds"]) % 2)
+        if need > self.state.slots:
+            self._tree.destroy()
+            self._allocate(math.ceil(1.25 * need))
+        self._ids = np.asarray(arrays["ids"]).copy()
+        self.labels = np.asarray(arrays["labels"]).copy()
+        self._load_model(self.scene)
+        self._restore(arrays)
+        self.state.status.fill(0)
+        self.state.status[st.PARTICLE] = st.NO_PARTICLE
+        self.t, self.steps, self._rebuilds = float(meta["t"]), int(meta["steps"]), int(meta["rebuilds"])
+        self.control = Control(float(meta["rpm"]), int(meta["direction"]), float(meta["angle"]))
+        self._means_step = int(meta.get("means_step", self.steps))
+        self._build_reverse()
+
+    def set_labels(self, labels: np.ndarray) -> None:
+        """Recolour: labels (N,) int in scene order."""
+        labels = np.asarray(labels, dtype=np.int32)
+        if labels.shape != (self.scene.n,):
+            raise ValueError(f"labels has shape {labels.shape}, expected ({self.scene.n},)")
+        self.labels = labels.copy()
+
+    @property
+    def ids(self) -> np.ndarray:
+        """Scene index (N,) of each particle in the internal (cell-sorted) order of the fields."""
+        return self._ids
+
+    @property
+    def alive(self) -> bool:
+        """False once Taichi was re-initialised (other numerics settings) and freed these fields."""
+        return runtime.generation() == self._generation
+
+    def close(self) -> None:
+        """Free the fields."""
+        self._tree.destroy()
+
+    def _state_arrays(self) -> dict:
+        s = self.state
+        arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall",
+                                                                 "work", "angular_impulse")}
+        arrays["impeller_work"] = np.array(self._work_taken)
+        arrays["max_overlap"] = np.array(self.max_overlap())
+        return arrays
+
+    def _restore(self, saved: dict) -> None:
+        s = self.state
+        for name in ("x", "v", "omega", "x_ref", "nbr_n", "xi_wall"):
+            getattr(s, name).from_numpy(saved[name])
+        self._work_taken = float(saved.get("impeller_work", 0.0))
+        self._overlap_taken = float(saved.get("max_overlap", 0.0))
+        for name in ("work", "angular_impulse"):  # absent from states saved before the torque was kept
+            if name in saved:
+                getattr(s, name).from_numpy(saved[name])
+            else:
+                getattr(s, name).fill(0)
+        s.worst.fill(0)
+        k = min(saved["nbr"].shape[2], s.slots)
+        nbr = np.zeros(s.nbr.shape, np.int32)
+        nbr[:, :, :k] = saved["nbr"][:, :, :k]
+        s.nbr.from_numpy(nbr)
+        xi = np.zeros(s.xi.shape + (3,), self._np_fp)
+        xi[:, :, :k] = saved["xi"][:, :, :k]
+        s.xi.from_numpy(xi)
+        s.touch.fill(-1)  # every slot may hold a spring
+        s.wall_touch.fill(-1)

@@ -1,0 +1,340 @@
+"""Simulator: builds Model, State and Control fields from a Scene and steps them with the kernels.
+
+    sim = Simulator(scene_or_config)
+    sim.step(1000); frame = sim.frame(); sim.set_rpm(60); sim.diagnostics()
+
+Model is fixed at build (radii, masses, grid, walls); State changes every step (x, v, omega,
+neighbour lists, contact history); Control holds what a slider moves (rpm, impeller angle).
+Only the thread that built a Simulator may call it (Taichi is single-threaded).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import taichi as ti
+
+from mixerlab.engine import runtime
+from mixerlab.model.budget import MAX_CELLS, neighbour_slots
+from mixerlab.engine.diagnosis import diagnose, overlap_partner
+from mixerlab.engine.errors import SimulationError
+from mixerlab.engine.fields import Control, Model, State
+from mixerlab.engine.readout import Readout
+from mixerlab.settings.config import Config, ConfigError
+from mixerlab.kernels import neighbours, walls
+from mixerlab.kernels import step as kernels_step
+from mixerlab.kernels import status as st
+from mixerlab.kernels.walls import BLADE, DISC, NONE, WALL_SIZE, WallKinds
+from mixerlab.model.geometry import Blade, Disc
+from mixerlab.model.scene import Scene
+
+# Scenes of fewer particles on one thread (or the machine's choice) run every loop on the calling
+# thread: handing a loop to the thread pool costs about 65 us here, more than such a loop's work
+# (600 particles: 10 900 steps/s serial, 3 600 on a one-thread pool). Larger scenes always use the
+# pool: a serial loop of the step kernel runs ~1.4x slower (measured). With IEEE arithmetic
+# (runtime.py) both compile to the same results, bit for bit (tests/test_determinism.py).
+SERIAL_BELOW = 1500
+
+
+class _PhaseClock:
+    """Adds synchronised wall time per phase into a dict; does nothing without one."""
+
+    def __init__(self, timings: dict | None):
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def lap(self, phase: str) -> None:
+        if self.timings is None:
+            return
+        ti.sync()
+        now = time.perf_counter()
+        self.timings[phase] = self.timings.get(phase, 0.0) + now - self.last
+        self.last = now
+
+
+class Simulator(Readout):
+    """Steps a Scene (or the filled mixer of a Config) on Taichi. See the module docstring."""
+
+    def __init__(self, scene_or_config: Scene | Config, *, arch: str | None = None,
+                 precision: str | None = None, threads: int | None = None):
+        if isinstance(scene_or_config, Config):
+            num = scene_or_config.numerics
+            arch, precision = arch or num.arch, precision or num.precision
+            threads = num.threads if threads is None else threads
+            scene = Scene.from_config(scene_or_config)
+        else:
+            scene = scene_or_config
+        scene.check()
+        self.scene = scene
+        self.precision = precision or "float32"
+        self.arch = arch or "cpu"
+        self.dt = scene.time_step()
+        self.t_c = scene.collision_time()
+        self._generation = runtime.init(self.arch, self.precision, threads or 0)
+        self.serial = self.arch == "cpu" and (threads or 0) <= 1 and scene.n < SERIAL_BELOW
+        self.fp = ti.f64 if self.precision == "float64" else ti.f32
+        self.friction = scene.friction
+        self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
+        self.control = Control(scene.rpm, scene.direction, 0.0)
+        self.t = 0.0
+        self.steps = 0
+        self.labels = scene.labels.copy()
+        self._initial_speed = float(np.sqrt((scene.v**2).sum(axis=1)).max())  # [m/s], for the speed guard
+        self._ids = np.arange(scene.n)  # slot k holds the particle scene index ids[k]
+        self._rebuilds = 0
+        self._wall_seconds = 0.0
+        self._wall_steps = 0
+        self._work_taken = 0.0  # [J] and the overlap maximum the per-particle fields were reset from
+        self._overlap_taken = 0.0
+        self._means_step = 0  # the step of the last take_impeller_means
+        self._old_slots = None  # after a reorder, until the next build: each slot's number in the lists
+        self._grid(scene)
+        self._allocate(scene.max_neighbours or neighbour_slots(float(scene.radius.min()), float(scene.radius.max()), scene.skin))
+        self._load_model(scene)
+        self._load_state(scene.x, scene.v, scene.omega)
+        self._reorder()
+        self.rebuild_lists()
+        self._refuse_overlapping_start()
+
+    def _refuse_overlapping_start(self) -> None:
+        """A start overlapping beyond the overlap guard (with a particle or a wall) would explode,
+        since the springs release the stored energy at once: refuse it. The probing force pass
+        leaves no trace (history, work, angular impulse and flags are cleared)."""
+        s = self.state
+        self._force_pass()
+        worst = self.take_max_overlap()
+        k = int(s.status[st.PARTICLE])
+        for history in (s.xi, s.xi_wall):
+            history.fill(0)
+        s.work.fill(0)
+        s.angular_impulse.fill(0)
+        s.status[st.FLAGS] = 0
+        s.status[st.PARTICLE] = st.NO_PARTICLE
+        if worst > self.scene.overlap_limit:
+            partner = overlap_partner(self, k, s.x.to_numpy())
+            raise ConfigError(
+                f"scene: particle {int(self._ids[k])} overlaps {partner} by {100 * worst:.1f} % of the contact diameter "
+                f"at the start (limit {100 * self.scene.overlap_limit:.0f} %, overlap_limit): give a non-overlapping packing")
+
+    # ----- build ---------------------------------------------------------------------------
+    def _grid(self, scene: Scene) -> None:
+        """Cells of at least the list cutoff 2 r_max + skin, enlarged so a huge domain stays under
+        MAX_CELLS (larger cells stay correct, only slower)."""
+        lo, hi = scene.domain()
+        self.domain = (lo, hi)
+        cutoff = 2.0 * float(scene.radius.max()) + scene.skin
+        self.cell = max(cutoff, float(np.prod(hi - lo) / MAX_CELLS) ** (1 / 3))
+        self.dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(int), 1)
+
+    def _allocate(self, slots: int) -> None:
+        n = self.scene.n
+        fb = ti.FieldsBuilder()
+        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds(), self.serial)
+        self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
+        self._tree = fb.finalize()
+
+    def _load_model(self, scene: Scene) -> None:
+        ids = self._ids
+        m, r = scene.mass[ids], scene.radius[ids]
+        md = self.model
+        md.radius.from_numpy(r.astype(self._np_fp))
+        md.mass.from_numpy(m.astype(self._np_fp))
+        md.inv_mass.from_numpy((1.0 / m).astype(self._np_fp))
+        md.inv_inertia.from_numpy((1.0 / (0.4 * m * r * r)).astype(self._np_fp))
+        self._load_constants()
+
+    def _load_state(self, x, v, omega) -> None:
+        ids = self._ids
+        s = self.state
+        s.x.from_numpy(x[ids].astype(self._np_fp))
+        s.v.from_numpy(v[ids].astype(self._np_fp))
+        s.omega.from_numpy(omega[ids].astype(self._np_fp))
+        s.status.fill(0)
+        s.status[st.PARTICLE] = st.NO_PARTICLE
+
+    @property
+    def _np_fp(self):
+        return np.float64 if self.precision == "float64" else np.float32
+
+    # ----- neighbour lists ----------------------------------------------------------------
+    @property
+    def list_buffer(self) -> int:
+        """Which of the two Verlet-list buffers the step kernel reads now."""
+        return self._rebuilds % 2
+
+    def rebuild_lists(self) -> None:
+        """Bin particles and build fresh Verlet lists, carrying contact history over."""
+        if self.scene.reorder_every and self._rebuilds and self._rebuilds % self.scene.reorder_every == 0:
+            self._reorder()
+        self._rebuilds += 1
+        md, s = self.model, self.state
+        neighbours.bin_particles(md, s)
+        s.status[st.NEIGHBOURS_NEEDED] = 0
+        renumbered = self._old_slots is not None
+        if renumbered:
+            s.old_slot.from_numpy(self._old_slots)
+        neighbours.build_lists(md, s, self.list_buffer, int(renumbered))
+        self._build_reverse()  # on overflow this grows the lists and comes back here
+        self._old_slots = None
+
+    def _build_reverse(self) -> None:
+        """Where each particle is the partner, from the current lists; grows them on overflow."""
+        s = self.state
+        neighbours.build_reverse(self.model, s, self.list_buffer)
+        status = s.status.to_numpy()
+        if status[st.FLAGS] & st.NEIGHBOUR_OVERFLOW:
+            s.status[st.FLAGS] = int(status[st.FLAGS]) & ~st.NEIGHBOUR_OVERFLOW
+            self._grow(int(status[st.NEIGHBOURS_NEEDED]))
+
+    def _grow(self, needed: int) -> None:
+        """Reallocate the neighbour lists with room for `needed` partners, keeping all state."""
+        saved = self._state_arrays()
+        slots = math.ceil(1.25 * needed)
+        self._tree.destroy()
+        self._allocate(slots)
+        self._load_model(self.scene)
+        self._restore(saved)
+        self._rebuilds -= 1
+        self.rebuild_lists()
+
+    def _reorder(self) -> None:
+        """Renumber particles by cell (then by scene index) so neighbours sit close in memory.
+
+        The particle arrays are permuted here; the lists keep the old numbers until the build
+        that follows, which finds each pair's spring through old_slot (new slot -> old slot)."""
+        s = self.state
+        x = s.x.to_numpy().astype(np.float64)
+        cell = np.floor((x - self.domain[0]) / self.cell).astype(np.int64)
+        cell = np.clip(cell, 0, self.dims - 1)
+        key = (cell[:, 2] * self.dims[1] + cell[:, 1]) * self.dims[0] + cell[:, 0]
+        perm = np.lexsort((self._ids, key))
+        if np.array_equal(perm, np.arange(len(perm))):
+            return
+        for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work", "angular_impulse"):
+            field = getattr(s, name)
+            if field.shape[0] == len(perm):
+                field.from_numpy(field.to_numpy()[perm])
+        self._ids = self._ids[perm]
+        self._load_model(self.scene)
+        old = perm if self._old_slots is None else self._old_slots[perm]  # lists still numbered before a pending renumbering
+        self._old_slots = old.astype(np.int32)
+
+    # ----- stepping -----------------------------------------------------------------------
+    def _wall_kinds(self) -> WallKinds:
+        sc, imp = self.scene, self.scene.impeller
+        return WallKinds(floor=bool(sc.floor), shell=sc.shell is not None, lid=sc.shell is not None and sc.shell.lid,
+                         impeller=BLADE if isinstance(imp, Blade) else DISC if isinstance(imp, Disc) else NONE,
+                         plate_angles=imp.plate_angles if isinstance(imp, Blade) else ())
+
+    def _load_constants(self) -> None:
+        """The 0-d Model fields: materials, wall geometry, gravity, guards, grid."""
+        sc, md = self.scene, self.model
+        for field, c in ((md.pp, sc.particle_particle), (md.pw, sc.particle_wall)):
+            k_t = c.k_n * c.k_t_ratio
+            field[None] = [c.k_n, 2 * c.zeta * math.sqrt(c.k_n), k_t, 2 * c.zeta * c.damping_t_ratio * math.sqrt(k_t), c.friction]
+        imp = sc.impeller
+        lo, hi = (imp if isinstance(imp, Blade) else Blade()).box
+        geometry = np.zeros(WALL_SIZE)
+        geometry[[walls.BLADE_LO, walls.BLADE_TIP, walls.BLADE_HALF_THICK, walls.BLADE_Z0, walls.BLADE_Z1]] = [
+            lo[0], hi[0], hi[1], lo[2], hi[2]]
+        if sc.shell is not None:
+            geometry[walls.SHELL_RADIUS] = sc.shell.radius
+            geometry[walls.LID_HEIGHT] = sc.shell.height
+        if isinstance(imp, Disc):
+            geometry[walls.DISC_RADIUS] = imp.radius
+        md.wall[None] = geometry.tolist()
+        md.gravity[None] = list(sc.gravity)
+        md.skin[None] = sc.skin
+        md.overlap_limit[None] = sc.overlap_limit
+        md.grid_lo[None] = self.domain[0].tolist()
+        md.grid_inv[None] = 1.0 / self.cell
+        md.grid_dims.from_numpy(self.dims.astype(np.int32))
+        md.domain_lo[None] = self.domain[0].tolist()
+        md.domain_hi[None] = self.domain[1].tolist()
+
+    def impeller_args(self) -> tuple:
+        """(dt [s], spin [rad/s], cos and sin of the impeller angle): the step kernel's arguments."""
+        c = self.control
+        return self.dt, c.spin, math.cos(c.angle), math.sin(c.angle)
+
+    def _force_pass(self) -> None:
+        """Particle-particle and wall forces and torques into state.force / state.torque."""
+        kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), 0.0, False)
+
+    def step(self, n: int = 1, timings: dict | None = None) -> None:
+        """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips.
+
+        With `timings` (a dict), each phase is launched apart and synchronised, and its wall time
+        [s] added under 'forces' (contacts and walls), 'integrate' (with the guard read-back) and
+        'neighbours'.
+        """
+        if runtime.generation() != self._generation:
+            raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
+        md, s, c = self.model, self.state, self.control
+        clock = _PhaseClock(timings)
+        speed_limit = self.speed_limit()
+        start = time.perf_counter()
+        for _ in range(n):
+            if timings is None:
+                kernels_step.step(md, s, self.list_buffer, *self.impeller_args(), speed_limit, True)
+            else:
+                self._force_pass()
+                clock.lap("forces")
+                kernels_step.integrate(md, s, self.dt, speed_limit)
+            c.angle += c.spin * self.dt
+            self.steps += 1
+            self.t = self.steps * self.dt
+            flags = s.status[st.FLAGS]
+            clock.lap("integrate")
+            if flags & st.ERRORS:
+                raise SimulationError(diagnose(self, s.status.to_numpy(), speed_limit))
+            if flags & st.REBUILD_DUE:
+                s.status[st.FLAGS] = flags & ~st.REBUILD_DUE
+                self.rebuild_lists()
+                clock.lap("neighbours")
+        ti.sync()
+        self._wall_seconds += time.perf_counter() - start
+        self._wall_steps += n
+
+    def forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Force [N] and torque [N m] on each particle (scene order) at the current state, without stepping.
+
+        Note: evaluating forces advances the tangential springs as a step would.
+        """
+        self._force_pass()
+        order = self._scene_order()
+        return self.state.force.to_numpy()[order], self.state.torque.to_numpy()[order]
+
+    def neighbour_rows(self, brute_force: bool = False) -> list[np.ndarray]:
+        """Each particle's Verlet-list partners (scene indices, sorted; both particles of a pair),
+        from the cell list or, for tests, rebuilt by the O(N^2) twin (which drops the contact history)."""
+        s = self.state
+        if brute_force:
+            neighbours.brute_force_lists(self.model, s, self.list_buffer)
+            s.xi.fill(0)
+            s.touch.fill(-1)
+            self._build_reverse()
+        nbr, nbr_n = s.nbr.to_numpy()[self.list_buffer], s.nbr_n.to_numpy()[self.list_buffer]
+        rows, slots = np.nonzero(np.arange(nbr.shape[1])[None, :] < nbr_n[:, None])
+        a, b = self._ids[rows], self._ids[nbr[rows, slots]]
+        owner, partner = np.concatenate([a, b]), np.concatenate([b, a])
+        order = np.lexsort((partner, owner))
+        owner, partner = owner[order], partner[order]
+        return np.split(partner, np.cumsum(np.bincount(owner, minlength=self.scene.n))[:-1])
+
+    def _scene_order(self) -> np.ndarray:
+        order = np.empty_like(self._ids)
+        order[self._ids] = np.arange(len(self._ids))
+        return order
+
+    def speed_limit(self) -> float:
+        """Speed guard [m/s]: the scene's, else 10 x the largest of the impeller tip speed (at the
+        current rpm), the free-fall speed over the domain height and the fastest initial particle."""
+        if self.scene.speed_limit is not None:
+            return self.scene.speed_limit
+        sc = self.scene
+        lo, hi = self.domain
+        tip = sc.impeller.tip_radius if isinstance(sc.impeller, Blade) else sc.impeller.radius if isinstance(sc.impeller, Disc) else 0.0
+        fall = math.sqrt(2.0 * float(np.linalg.norm(sc.gravity)) * float(hi[2] - lo[2]))
+        return 10.0 * max(abs(self.control.spin) * tip, fall, self._initial_speed, 0.1)

@@ -1,0 +1,90 @@
+"""`mixerlab serve`: the browser lab on one preset.
+
+    serve("presets/classroom.toml", host="127.0.0.1", port=8080)   # blocks until Ctrl-C
+    lab = serve(..., block=False)   # returns a Lab (lab.url, lab.controller, lab.server); lab.close()
+
+Starts the simulation thread (mixerlab.lab.controller.Controller) and the viser page
+(mixerlab.app.server.LabServer), prints the URL, and runs until interrupted. Binds 127.0.0.1
+unless another host is given.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from mixerlab.lab.controller import DEFAULT_BED_CACHE, Controller
+from mixerlab.settings.presets import PRESET_DIR
+
+DEFAULT_PRESET = PRESET_DIR / "classroom.toml"
+
+
+def shipped_presets(directory: Path = PRESET_DIR) -> dict[str, Path]:
+    """name -> path of the presets offered in the page's preset choice."""
+    return {p.stem: p for p in sorted(Path(directory).glob("*.toml"))}
+
+
+@dataclass
+class Lab:
+    """A running lab: the controller (simulation thread) and its web server."""
+
+    controller: Controller
+    server: object  # mixerlab.app.server.LabServer
+
+    @property
+    def url(self) -> str:
+        return self.server.url
+
+    def close(self) -> None:
+        """Stop the web server, then the simulation (frees the Taichi fields)."""
+        self.server.close()
+        self.controller.close()
+
+
+def serve(preset_path: str | Path | None = None, host: str = "127.0.0.1", port: int | None = None, *,
+          overrides: Sequence[str] = (), bed_cache: str | Path | None = DEFAULT_BED_CACHE,
+          publish_hz: float = 15.0, block: bool = True, wait_ready: float | None = None,
+          out=sys.stdout) -> Lab | None:
+    """Serve the lab on preset_path (default the shipped classroom preset) at http://host:port.
+
+    port: None takes 8080 or the next free port after it; a port given must be in 1..65535 and
+    free, else ConfigError (before the simulation starts).
+    overrides: dotted `key=value` settings; bed_cache: settled-bed cache directory (None: settle
+    every time); block: run until Ctrl-C and return None, else return the running Lab;
+    wait_ready: seconds to wait for the first running frame before returning (None: don't wait).
+    """
+    from mixerlab.app.server import LabServer
+
+    path = Path(preset_path) if preset_path is not None else DEFAULT_PRESET
+    presets = shipped_presets()
+    if path.resolve().parent != PRESET_DIR:
+        presets = {path.stem: path, **presets}
+    controller = Controller(path, overrides=overrides, presets=presets, bed_cache=bed_cache, publish_hz=publish_hz,
+                            start=False)
+    try:
+        server = LabServer(controller, host=host, port=port, presets=presets)
+    except BaseException:
+        controller.close()
+        raise
+    controller.start()
+    lab = Lab(controller, server)
+    print(f"MixerLab: {controller.config.name} at {lab.url}", file=out, flush=True)
+    if host in ("0.0.0.0", "::"):
+        print("  (listening on every network interface: anyone who can reach this machine can use it)", file=out)
+    if wait_ready:
+        controller.wait_for(lambda s: s.status["phase"] in ("running", "paused", "error"), wait_ready)
+    if not block:
+        return lab
+    stop = threading.Event()
+    try:
+        while not stop.wait(0.5):
+            if controller.phase == "stopped":
+                print(f"MixerLab: the simulation stopped: {controller.loop_error}", file=out)
+                break
+    except KeyboardInterrupt:
+        print("MixerLab: stopping", file=out)
+    finally:
+        lab.close()
+    return None

@@ -1,0 +1,305 @@
+"""The paper's measures of one run file: mixing between its limits, rates, centroids, omega(r), oscillation.
+
+    analysis = analyze_run("runs/fast-blade-quadrants.h5")
+    analysis.summary()            # plain numbers for scripts (--json)
+
+Both colourings (quadrants and annuli) are measured on every run: the labels are fixed by position
+at the recolour instant and never enter the physics, so one trajectory serves both, as the paper's
+two colourings of each impeller did.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mixerlab.analysis import (
+    angular_velocity_profile,
+    as_impeller_multiple,
+    centroid_radius_in_diameters,
+    dominant_frequency,
+    exponential_mixing_constant,
+    knight_omega,
+    mixing_rate,
+    mixing_state,
+    rate_per_revolution,
+)
+from mixerlab.settings.config import Config
+from mixerlab.io import read_run
+from mixerlab.analysis.bed import measure_bed
+from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
+from mixerlab.protocol.schedule import RECOLOUR, RUN, SETTLE, duration_s, reached_end
+
+COLOURINGS = ("quadrants", "annuli")
+PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
+                 ("blade", "quadrants"): 87.0, ("blade", "annuli"): 75.0}
+PAPER_OSCILLATION_HZ = 2.5
+TABLE_1_REVOLUTIONS = 13.0
+
+
+@dataclass
+class ColouringSeries:
+    """Mixing of one colouring against time since recolour: CoV, its limits and % mixed (mean over classes).
+
+    percent_mixed = 100 (CoV_s - CoV) / (CoV_s - CoV_r) with the ideal segregated limit
+    CoV_s = sqrt((1 - p)/p); percent_from_start puts the recolour state's own CoV in place of CoV_s
+    (on a grid of finite cells, cells that straddle a colour boundary make the recoloured bed start
+    above 0 % on the first measure)."""
+
+    cov: np.ndarray
+    cov_s: np.ndarray
+    cov_r: np.ndarray
+    percent_mixed: np.ndarray
+    percent_from_start: np.ndarray
+    percent_per_class: np.ndarray
+    lacey: np.ndarray
+    rate_per_revolution: np.ndarray
+
+
+@dataclass
+class ImpellerLoad:
+    """The impeller's torque about +z [N m] (what the motor supplies against the particles) and
+    power [W] at each frame, as the run file holds them (means over the interval ending at the
+    frame), against the frame time t [s from the start]; recolour_s [s from the start] where the
+    run stage begins, and the means over the run stage (weighted by the frame intervals)."""
+
+    t: np.ndarray
+    torque: np.ndarray
+    power: np.ndarray
+    recolour_s: float
+    mean_torque: float
+    mean_power: float
+
+
+@dataclass
+class RunAnalysis:
+    """Everything the report shows for one run. t [s] and revolutions count from the recolour."""
+
+    name: str
+    impeller: str
+    rpm: float
+    shell_radius_m: float
+    diameter_m: float
+    t: np.ndarray
+    revolutions: np.ndarray
+    series: dict[str, ColouringSeries]
+    centroid_radius_d: np.ndarray
+    omega_r: np.ndarray
+    omega: np.ndarray
+    omega_counts: np.ndarray
+    omega_window_s: float
+    knight_omega: float
+    oscillation: dict[str, tuple[float, float]] = field(default_factory=dict)
+    end_s: float = math.nan           # the run's last frame [s from the start]
+    protocol_end_s: float = math.nan  # where the protocol ends [s from the start]
+    reached_end: bool = False         # the run's last frame is its Schedule's last step
+    mixer: str = ""                   # the run's own geometry, in words
+    path: str = ""                    # the run file
+    recolour_frame: int = 0           # its frame index of the recolour
+    quadrant_labels: np.ndarray | None = None  # (N,) each particle's quadrant, 0..3, set at the recolour
+    settled_bed: tuple[float, float] = (math.nan, math.nan)  # depth [m], solids fraction at the end of settling
+    cell_diameters: float = 3.5       # the CoV grid's cell size in mean particle diameters
+    load: ImpellerLoad | None = None  # None when the run file has no impeller torque
+
+    @property
+    def complete(self) -> bool:
+        """True when the run reached the end of its protocol."""
+        return self.reached_end
+
+    @property
+    def status(self) -> str:
+        """'complete', or 'INCOMPLETE (...)' with where the run stopped."""
+        if self.complete:
+            return "complete"
+        return (f"INCOMPLETE: the run stopped at t = {self.end_s:.3f} s of {self.protocol_end_s:.3f} s, "
+                f"{self.revolutions[-1]:.1f} revolutions after the recolour")
+
+    def revolutions_at(self, revolutions: float = TABLE_1_REVOLUTIONS) -> float:
+        """The revolutions after recolour of the frame that index_at picks (fewer when the run is shorter)."""
+        return float(self.revolutions[self.index_at(revolutions)])
+
+    def index_at(self, revolutions: float = TABLE_1_REVOLUTIONS) -> int:
+        """Frame index (from the recolour) at the given revolutions, or the last one if the run is shorter."""
+        return min(int(np.searchsorted(self.revolutions, revolutions)), len(self.revolutions) - 1)
+
+    def percent_mixed_at(self, colouring: str, revolutions: float = TABLE_1_REVOLUTIONS) -> float:
+        """% mixed (class mean) at the given revolutions after recolour, or at the end if the run is shorter."""
+        return float(self.series[colouring].percent_mixed[self.index_at(revolutions)])
+
+    def summary(self) -> dict:
+        """Plain numbers (JSON-serialisable)."""
+        spin = self.rpm * 2 * math.pi / 60
+        core = self.omega[(self.omega_r < 0.5) & np.isfinite(self.omega)]
+        k13 = self.index_at()
+        return {
+            "name": self.name, "impeller": self.impeller, "rpm": self.rpm, "shell_radius_m": self.shell_radius_m,
+            "complete": self.complete, "status": self.status, "mixer": self.mixer,
+            "cell_diameters": self.cell_diameters,
+            "end_s": self.end_s, "protocol_end_s": self.protocol_end_s,
+            "revolutions_after_recolour": float(self.revolutions[-1]),
+            "table_1_at_revolutions": self.revolutions_at(),
+            "percent_mixed_at_13_rev": {c: self.percent_mixed_at(c) for c in self.series},
+            "paper_percent_mixed": {c: PAPER_TABLE_1.get((self.impeller, c)) for c in self.series},
+            "final_percent_mixed": {c: float(s.percent_mixed[-1]) for c, s in self.series.items()},
+            "percent_mixed_at_recolour": {c: float(s.percent_mixed[0]) for c, s in self.series.items()},
+            "percent_from_start_at_13_rev": {c: float(s.percent_from_start[k13]) for c, s in self.series.items()},
+            "lacey_at_13_rev": {c: float(s.lacey[k13]) for c, s in self.series.items()},
+            "omega_core_rad_s": float(np.mean(core)) if len(core) else math.nan,
+            "omega_core_over_impeller": float(np.mean(core)) / spin if len(core) and spin else math.nan,
+            "knight_omega_rad_s": self.knight_omega,
+            "impeller_omega_rad_s": spin,
+            "settled_bed_depth_m": self.settled_bed[0], "settled_solids_fraction": self.settled_bed[1],
+            "mixing_constant_per_rev": {c: exponential_mixing_constant(self.revolutions, s.cov, s.cov_r)[0]
+                                        for c, s in self.series.items()},
+            "oscillation": {k: {"hz": f, "amplitude": a, "impeller_multiple": as_impeller_multiple(f, self.rpm)}
+                            for k, (f, a) in self.oscillation.items()},
+            "mean_torque_run_Nm": self.load.mean_torque if self.load else math.nan,
+            "mean_power_run_W": self.load.mean_power if self.load else math.nan,
+            "omega_profile": [[float(r), float(w)] for r, w in zip(self.omega_r, self.omega) if np.isfinite(w)],
+            "centroid_half_revolutions": self.centroid_half_revolutions(),
+        }
+
+    def centroid_half_revolutions(self) -> float:
+        """Revolutions after the recolour until the quadrants' mean centroid radius first falls to half
+        its value at the recolour (NaN if it never does)."""
+        mean = np.nanmean(self.centroid_radius_d, axis=1)
+        below = np.flatnonzero(mean <= 0.5 * mean[0])
+        return float(self.revolutions[below[0]]) if len(below) else math.nan
+
+
+def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffles: int = 5,
+                omega_window_s: float = 4.0, seed: int = 0) -> RunAnalysis:
+    """Measure a run file from its recolour frame on (see the module docstring)."""
+    run = read_run(path)
+    params = run.parameters
+    R = float(params["shell"]["radius_m"])
+    p = params["particles"]
+    diameter = 0.5 * (float(p["diameter_min_m"]) + float(p["diameter_max_m"]))
+    rpm = float(params["impeller"]["rpm"])
+    start = _recolour_frame(run)
+    if start is None:
+        raise ValueError(f"{path}: no recolour frame (the run ended before spin-up finished)")
+    ref = run.frame(start)
+    depth = measure_bed(ref.x, ref.radius, R).depth_m
+    labels = {c: colour_labels(c, ref.x.astype(np.float64), R, depth, ref.impeller_angle) for c in COLOURINGS}
+    frames = range(start, run.n_frames)
+    t = run.times[start:] - run.times[start]
+    revolutions = t * abs(rpm) / 60.0
+    cell = cell_diameters * diameter
+    states = {c: [mixing_state(run.positions[k].astype(np.float64), labels[c], cell, COLOUR_CLASSES, min_count,
+                               n_shuffles, seed) for k in frames] for c in COLOURINGS}
+    series = {c: _series(st, t, rpm) for c, st in states.items()}
+    centroid = np.array([centroid_radius_in_diameters(run.positions[k].astype(np.float64), labels["quadrants"],
+                                                      COLOUR_CLASSES, diameter) for k in frames])
+    window = [k for k in frames if run.times[k] >= run.times[-1] - omega_window_s]
+    r_bins, omega, counts = angular_velocity_profile([run.positions[k].astype(np.float64) for k in window],
+                                                     [run.velocities[k].astype(np.float64) for k in window], R)
+    analysis = RunAnalysis(run.parameters.get("name", str(path)), params["impeller"]["type"], rpm, R, diameter, t,
+                           revolutions, series, centroid, r_bins, omega, counts, min(omega_window_s, float(t[-1])),
+                           knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
+    analysis.oscillation = _oscillations(analysis)
+    config = Config.from_dict(params)
+    analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), duration_s(config)
+    analysis.reached_end = reached_end(config, int(run.steps[-1]), float(run.times[-1]))
+    analysis.mixer = describe_mixer(params, run.n_particles)
+    analysis.path, analysis.recolour_frame, analysis.quadrant_labels = str(path), start, labels["quadrants"]
+    analysis.settled_bed = _settled_bed(run)
+    analysis.cell_diameters = cell_diameters
+    analysis.load = _impeller_load(run, start)
+    return analysis
+
+
+def describe_mixer(parameters: dict, n_particles: int) -> str:
+    """The run's own mixer and bed in words, from its parameters."""
+    c = Config.from_dict(parameters)
+    R, imp, p = c.shell.radius_m, c.impeller, c.particles
+    mm = lambda v: f"{1e3 * v:.3g} mm"  # noqa: E731
+    if imp.type == "blade":
+        wall = R - imp.blade_tip_radius(R)
+        impeller = (f"a {imp.blade_arms}-arm blade {mm(imp.blade_height_m)} tall and {mm(imp.blade_thickness_m)} thick, "
+                    f"{mm(wall)} from the wall and {mm(imp.blade_floor_clearance_m)} above the floor")
+    elif imp.type == "disc":
+        impeller = f"a disc of radius {mm(imp.disc_radius(R))} on the floor"
+    else:
+        impeller = "no impeller"
+    k = c.material.particle_particle.stiffness_n_N_m
+    return (f"shell {mm(2 * R)} across and {mm(c.shell.height_m)} tall; {impeller}, at {imp.rpm:g} rpm; "
+            f"{n_particles} spheres of {mm(p.diameter_min_m)} to {mm(p.diameter_max_m)} ({p.density_kg_m3:g} kg/m^3), "
+            f"a bed {mm(p.bed_depth_m)} deep; k_n = {k:g} N/m")
+
+
+def _settled_bed(run) -> tuple[float, float]:
+    """Bed depth [m] and solids fraction of the last frame of the settle stage (NaN without one)."""
+    stage = np.asarray(run.observables.get("stage", []))
+    settled = np.flatnonzero(stage == SETTLE)
+    if not len(settled) or "bed_depth_m" not in run.observables:
+        return math.nan, math.nan
+    k = int(settled[-1])
+    return float(run.observables["bed_depth_m"][k]), float(run.observables["solids_fraction"][k])
+
+
+def _impeller_load(run, recolour: int) -> ImpellerLoad | None:
+    """The torque and power series of the run file and their run-stage means (None without them)."""
+    obs = run.observables
+    if "impeller_torque_Nm" not in obs:
+        return None
+    t, torque, power = run.times, obs["impeller_torque_Nm"], obs["impeller_power_W"]
+    k = np.flatnonzero(np.asarray(obs["stage"]) == RUN)
+    k = k[k > 0]
+    span = t[k] - t[k - 1]  # each frame's value is the mean over the interval since the frame before
+
+    def mean(y: np.ndarray) -> float:
+        return float(np.sum(y[k] * span) / np.sum(span)) if len(k) else math.nan
+
+    return ImpellerLoad(t, torque, power, float(t[recolour]), mean(torque), mean(power))
+
+
+def _recolour_frame(run) -> int | None:
+    """First frame at or after the end of spin-up (stage observable >= run), else the first labelled frame."""
+    stage = run.observables.get("stage")
+    if stage is not None:
+        hits = np.flatnonzero(np.asarray(stage) >= RECOLOUR)
+        if len(hits):
+            return int(hits[0])
+    for k in range(run.n_frames):
+        if (run.labels_at(k) >= 0).all():
+            return k
+    return None
+
+
+def _series(states, t: np.ndarray, rpm: float) -> ColouringSeries:
+    mean = lambda name: np.array([np.mean(getattr(s, name)) for s in states])  # noqa: E731
+    percent = np.array([s.percent_mixed_mean for s in states])
+    cov_class = np.array([s.cov for s in states])
+    cov_r_class = np.array([s.cov_r for s in states])
+    from_start = 100 * np.mean((cov_class[0] - cov_class) / (cov_class[0] - cov_r_class), axis=1)
+    window = max(0.5, 3 * float(np.median(np.diff(t)))) if len(t) > 2 else 1.0
+    rate = mixing_rate(t, percent, window) if len(t) > 2 else np.zeros_like(percent)
+    return ColouringSeries(mean("cov"), mean("cov_s"), mean("cov_r"), percent, from_start,
+                           np.array([s.percent_mixed for s in states]), np.array([s.lacey_mean for s in states]),
+                           rate_per_revolution(rate, abs(rpm)) if rpm else rate)
+
+
+def _oscillations(a: RunAnalysis) -> dict[str, tuple[float, float]]:
+    """Dominant frequency [Hz] and amplitude of the quadrant CoV and centroid-radius signals.
+
+    The mixing trend is removed first by subtracting a running mean over one impeller revolution
+    (which keeps the blade-passing oscillation the paper reports); peaks below half the impeller
+    frequency are ignored.
+    """
+    f_imp = abs(a.rpm) / 60.0
+    if len(a.t) < 16 or f_imp == 0:
+        return {}
+    frame_dt = float(np.median(np.diff(a.t)))
+    width = max(3, round(1.0 / f_imp / frame_dt))
+    out = {}
+    for name, y in (("quadrant_cov", a.series["quadrants"].cov),
+                    ("centroid_radius", np.nanmean(a.centroid_radius_d, axis=1))):
+        if len(y) <= 2 * width:
+            continue
+        trend = np.convolve(y, np.ones(width) / width, mode="valid")
+        start = (width - 1) // 2
+        t = a.t[start:start + len(trend)]
+        out[name] = dominant_frequency(t, y[start:start + len(trend)] - trend, fmin=0.5 * f_imp)
+    return out

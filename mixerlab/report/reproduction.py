@@ -1,0 +1,123 @@
+"""`mixerlab analyze` and `mixerlab reproduce`: the paper's figures and tables as PNG, Markdown and HTML.
+
+reproduce runs the blade and the disc case of a fidelity (fast or paper) and measures each by
+quadrants and by annuli: the colour labels never enter the physics, so the quadrant and annulus
+presets of one impeller follow the very same trajectory (bit for bit), and one run serves both.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+from mixerlab.report.figures import run_figures, table1_figure
+from mixerlab.report.measures import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis, analyze_run
+
+IMPELLERS = ("blade", "disc")
+
+ASSUMPTIONS = ("The paper does not give the mixer's dimensions: each run's mixer below is an assumption of its "
+               "preset (see the presets' comments and docs/PRESETS.md).")
+
+
+def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
+    s = a.summary()
+    lines = [f"## {a.name} ({a.impeller}, {a.rpm:g} rpm)", "", f"Mixer: {a.mixer}.", "",
+             f"CoV grid: cubic cells of {a.cell_diameters:g} mean particle diameters "
+             f"({1e3 * a.cell_diameters * a.diameter_m:.3g} mm).", "",
+             *([] if a.complete else [f"**{a.status}**: every value below is at the end of what was run.", ""]),
+             f"{s['revolutions_after_recolour']:.1f} revolutions after the recolour.", "",
+             "| measure | quadrants | annuli |", "|---|---|---|"]
+    for key, label in (("percent_mixed_at_recolour", "% mixed at the recolour (grid)"),
+                       ("percent_mixed_at_13_rev", "% mixed after 13 rev"),
+                       ("percent_from_start_at_13_rev", "% mixed after 13 rev, from the recolour state"),
+                       ("lacey_at_13_rev", "Lacey index after 13 rev"),
+                       ("paper_percent_mixed", "paper, Table 1")):
+        row = [f"{s[key][c]:.3g}" if s[key].get(c) is not None else "-" for c in COLOURINGS]
+        lines.append(f"| {label} | " + " | ".join(row) + " |")
+    lines += ["", f"- settled bed: {1e3 * s['settled_bed_depth_m']:.1f} mm deep, solids fraction "
+              f"{s['settled_solids_fraction']:.3f}",
+              "- mixing constant k of CoV = CoV_r + (CoV_0 - CoV_r) exp(-k n): " + ", ".join(
+                  f"{c} {k:.3g} / rev" for c, k in s["mixing_constant_per_rev"].items()),
+              f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
+              f"{s['omega_core_over_impeller']:.2f} of the impeller's {s['impeller_omega_rad_s']:.2f} rad/s; "
+              f"Knight's omega_D = {s['knight_omega_rad_s']:.2f} rad/s"]
+    if a.load is not None:
+        lines.append(f"- impeller over the run stage (after the recolour): mean torque {s['mean_torque_run_Nm']:.3g} N m "
+                     f"(what the motor supplies against the bed), mean power {s['mean_power_run_W']:.3g} W")
+    for name, osc in s["oscillation"].items():
+        lines.append(f"- dominant oscillation of the {name.replace('_', ' ')}: {osc['hz']:.2f} Hz = "
+                     f"{osc['impeller_multiple']:.2f} x the impeller frequency (paper, blade: {PAPER_OSCILLATION_HZ} Hz)")
+    lines.append("")
+    for title, path in figures.items():
+        lines += [f"![{title}]({path.name})", ""]
+    return lines
+
+
+def write_report(analyses: list[RunAnalysis], out: Path, title: str) -> tuple[Path, Path, Path]:
+    """report.md, report.html (figures embedded) and summary.json in out/."""
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"# {title}", "", ASSUMPTIONS, ""]
+    table = table1_figure(analyses, out / "table1.png")
+    lines += [f"## Table 1: % mixed after {TABLE_1_REVOLUTIONS:.0f} revolutions", "",
+              "| case | MixerLab | at revolutions | run | paper |", "|---|---|---|---|---|"]
+    for a in analyses:
+        for c in COLOURINGS:
+            paper = PAPER_TABLE_1.get((a.impeller, c))
+            lines.append(f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | {a.revolutions_at():.1f} | "
+                         f"{'complete' if a.complete else 'INCOMPLETE'} | " + (f"{paper:.0f} % |" if paper is not None else "- |"))
+    lines += ["", f"![Table 1]({table.name})", ""]
+    for a in analyses:
+        lines += _section(a, run_figures(a, out))
+    md = out / "report.md"
+    md.write_text("\n".join(lines))
+    summary = out / "summary.json"
+    summary.write_text(json.dumps([a.summary() for a in analyses], indent=2, default=float))
+    page = out / "report.html"
+    page.write_text(_html(lines, out, title))
+    return md, page, summary
+
+
+def _html(lines: list[str], out: Path, title: str) -> str:
+    """A self-contained page: the Markdown lines with tables and images inlined (PNG as base64)."""
+    body, in_table = [], False
+    for line in lines:
+        if line.startswith("|"):
+            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+            if set("".join(cells)) <= set("-"):
+                continue
+            body.append(("<table>" if not in_table else "") + "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+            in_table = True
+            continue
+        if in_table:
+            body.append("</table>")
+            in_table = False
+        if line.startswith("!["):
+            name = line[line.rindex("](") + 2:-1]
+            data = base64.b64encode((out / name).read_bytes()).decode()
+            body.append(f'<p><img alt="{html.escape(name)}" src="data:image/png;base64,{data}"></p>')
+        elif line.startswith("## "):
+            body.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("# "):
+            body.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("**"):
+            bold, rest = line[2:].split("**", 1)
+            body.append(f"<p class='warning'><strong>{html.escape(bold)}</strong>{html.escape(rest)}</p>")
+        elif line.startswith("- "):
+            body.append(f"<li>{html.escape(line[2:])}</li>")
+        elif line:
+            body.append(f"<p>{html.escape(line)}</p>")
+    if in_table:
+        body.append("</table>")
+    style = "body{font-family:sans-serif;max-width:1100px;margin:auto}td{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}.warning{color:#b00}"
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{style}</style></head><body>{''.join(body)}</body></html>"
+
+
+def analyze(run_path: Path, out: Path, cell_diameters: float = 3.5) -> dict:
+    """`mixerlab analyze`: figures and report of one run file (CoV grid cells of cell_diameters mean
+    particle diameters); returns its summary."""
+    analysis = analyze_run(run_path, cell_diameters)
+    write_report([analysis], out, f"MixerLab analysis of {run_path.name}")
+    return analysis.summary()
+
+

@@ -1,0 +1,1 @@
+"""Studies: many runs at once: sweeps and ensembles on Dask, the speed-against-error study, the hard cases."""
