@@ -12,7 +12,7 @@ import math
 import numpy as np
 import trimesh
 
-from mixerlab.model.geometry import Blade, Disc, Shell
+from mixerlab.model.geometry import Blade, Disc, MeshImpeller, Shell
 
 DISC_THICKNESS_M = 0.001
 
@@ -49,6 +49,8 @@ def impeller_mesh(impeller: Blade | Disc | None) -> trimesh.Trimesh | None:
         return blade_mesh(impeller)
     if isinstance(impeller, Disc):
         return disc_mesh(impeller)
+    if isinstance(impeller, MeshImpeller):
+        return trimesh.Trimesh(impeller.mesh.vertices, impeller.mesh.triangles, process=False)
     return None
 
 

@@ -26,7 +26,7 @@ import viser
 import viser.uplot
 
 from mixerlab.settings.config import ConfigError
-from mixerlab.lab.controller import IMPELLERS, Controller
+from mixerlab.lab.controller import Controller
 from mixerlab.lab.snapshot import MixingCurve, Snapshot
 from mixerlab.settings.config import COLOURINGS
 
@@ -153,7 +153,7 @@ class LabServer:
         gui, ctrl, cfg = self.server.gui, self.ctrl, self.ctrl.config
         gui.configure_theme(control_width="large")
         with gui.add_folder("Mixer"):
-            self.impeller_dd = gui.add_dropdown("Impeller", IMPELLERS, initial_value=ctrl.impeller)
+            self.impeller_dd = gui.add_dropdown("Impeller", ctrl.impellers, initial_value=ctrl.impeller)
             self.rpm_slider = gui.add_slider("Speed (rpm)", min=0, max=300, step=1, initial_value=round(ctrl.rpm))
             self.colouring_dd = gui.add_dropdown("Colouring", COLOURINGS, initial_value=ctrl.colouring)
         with gui.add_folder("Run"):

@@ -27,6 +27,8 @@ import taichi as ti
 from mixerlab import Scene, Simulator
 from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
 from mixerlab.io import load_checkpoint, save_checkpoint
+from mixerlab.model.geometry import Blade, MeshImpeller
+from mixerlab.model.mesh import ImpellerMesh, blade_mesh
 
 CACHE = Path(__file__).resolve().parent.parent / ".cache" / "bench"
 DT = 9e-6
@@ -52,12 +54,19 @@ def settled_state(scene: Scene, settle_s: float, threads: int) -> tuple[dict, di
     return arrays, meta
 
 
+def mesh_of(blade: Blade) -> MeshImpeller:
+    """The same blade as a closed triangle mesh (12 triangles a plate)."""
+    tm = blade_mesh(blade.arms, blade.tip_radius, blade.height, blade.thickness, blade.floor_clearance)
+    return MeshImpeller(ImpellerMesh.from_trimesh(tm), "blade_mesh")
+
+
 def variants(scene: Scene) -> dict[str, Scene]:
     """The full scene and what it costs to model less."""
     frictionless = dataclasses.replace(scene.particle_particle, friction=0.0)
     return {
         "blade+friction": scene,
         "no impeller": scene.replace(impeller=None),
+        "mesh blade+friction": scene.replace(impeller=mesh_of(scene.impeller)),
         "frictionless": scene.replace(particle_particle=frictionless,
                                       particle_wall=dataclasses.replace(scene.particle_wall, friction=0.0)),
     }
@@ -105,7 +114,7 @@ def main(argv=None) -> None:
     state = settled_state(scene, args.settle_s, max(args.threads))
     print(f"\n{scene.n} particles, dt = {DT * 1e6:.1f} us (t_c/{scene.collision_time() / DT:.1f}), "
           f"blade at 100 rpm, {args.repeats} x {args.steps} steps, taichi {ti.__version__}\n")
-    header = (f"{'threads':>7} {'scene':<15} {'first call s':>12} {'M p-steps/s':>11} {'spread':>13} "
+    header = (f"{'threads':>7} {'scene':<19} {'first call s':>12} {'M p-steps/s':>11} {'spread':>13} "
               f"{'contacts':>8} {'rebuild':>7}  phases (share of step time)")
     print(header)
     print("-" * len(header))
@@ -115,7 +124,7 @@ def main(argv=None) -> None:
                 continue
             r = measure(variant, state, threads, args.steps, args.repeats)
             phases = ", ".join(f"{k} {100 * v:.0f}%" for k, v in sorted(r["phases"].items(), key=lambda kv: -kv[1]))
-            print(f"{threads:>7} {name:<15} {r['first_call_s']:>12.2f} {r['median'] / 1e6:>11.2f} "
+            print(f"{threads:>7} {name:<19} {r['first_call_s']:>12.2f} {r['median'] / 1e6:>11.2f} "
                   f"{r['min'] / 1e6:>6.2f}-{r['max'] / 1e6:<6.2f} {r['contacts_per_particle']:>8.2f} "
                   f"{r['rebuild_every']:>7.1f}  {phases}", flush=True)
 

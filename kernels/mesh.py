@@ -9,10 +9,9 @@ normal cone, and only from its owner). Concave features give one contact per fac
 tests are loosened by the mesh tolerance (no gaps between regions), and contacts of one particle
 whose points lie within MERGE * r are one contact (no double count inside the loosened bands).
 Contacts use the contact law with m_eff = m like the analytic walls (kernels/walls.py); tangential
-springs (world frame, as s.xi_wall) live in MeshHistory slots matched by contact point, so a sphere
-sliding from one triangle onto the next keeps its spring.
+springs (world frame, as s.xi_wall) live in MeshSlots (engine/fields.py) matched by contact point, so
+a sphere sliding from one triangle onto the next keeps its spring. The mesh's fields are MeshModel's.
 """
-import numpy as np
 import taichi as ti
 
 from .law import spring_dashpot
@@ -21,55 +20,6 @@ FACE, EDGE, VERTEX = 0, 1, 4  # feature codes: FACE, EDGE + k (edge k: vertex k 
 BAND = 1e-5  # within BAND x its longest edge of a triangle's boundary, a point is on the boundary
 MERGE = 0.05  # contacts of one particle closer than MERGE * r (and 8 mesh tolerances) are one contact
 NONE, FRONT, BACK = 0, 1, 2
-_NUMPY = {ti.f32: np.float32, ti.f64: np.float64, ti.i32: np.int32}
-
-
-def _field(array, dtype):
-    """A field holding `array`: scalar for 1-d, else vectors of its last axis."""
-    a = np.ascontiguousarray(array, dtype=_NUMPY[dtype])
-    f = ti.field(dtype, a.shape) if a.ndim == 1 else ti.Vector.field(a.shape[-1], dtype, a.shape[:-1])
-    f.from_numpy(a)
-    return f
-
-
-class MeshFields:
-    """An ImpellerMesh and its MeshGrid as Taichi fields (floats of `dtype`). `closed` is compiled in:
-    a closed mesh pushes a centre just inside it out through the nearest face; an open one is two-sided."""
-
-    @classmethod
-    def from_mesh(cls, mesh, dtype, grid) -> "MeshFields":
-        self = cls()
-        self.closed = bool(mesh.closed)
-        self.vertices, self.normals = _field(mesh.vertices, dtype), _field(mesh.normals, dtype)
-        self.triangles, self.neighbours = _field(mesh.triangles, ti.i32), _field(mesh.neighbours, ti.i32)
-        self.perp, self.edge_owner = _field(mesh.neighbour_perp, dtype), _field(mesh.edge_owner, ti.i32)
-        self.vertex_owner, self.vertex_start = _field(mesh.vertex_owner, ti.i32), _field(mesh.vertex_start, ti.i32)
-        self.vertex_dirs = _field(mesh.vertex_dirs, dtype)
-        self.cell_start, self.cell_items = _field(grid.start, ti.i32), _field(grid.items, ti.i32)
-        self.origin, self.inv_cell = ti.Vector.field(3, dtype, ()), ti.field(dtype, ())
-        self.dims, self.eps = ti.Vector.field(3, ti.i32, ()), ti.field(dtype, ())
-        self.origin[None], self.inv_cell[None] = grid.origin.tolist(), 1.0 / grid.cell
-        self.dims[None], self.eps[None] = grid.dims.tolist(), mesh.tolerance
-        return self
-
-
-class MeshHistory:
-    """Per particle `slots` mesh contacts: tangential spring xi [m] (world frame), the contact point
-    [m] (body frame), active flag; `dropped` counts, per particle, contacts lost to a full list."""
-
-    def __init__(self, n, dtype, slots=4):
-        self.slots = slots
-        self.xi = ti.Vector.field(3, dtype, (n, slots))
-        self.point = ti.Vector.field(3, dtype, (n, slots))
-        self.active = ti.field(ti.i32, (n, slots))
-        self.dropped = ti.field(ti.i32, n)
-
-    def clear(self) -> None:
-        """Forget every contact and zero the dropped counts."""
-        for f in (self.xi, self.point, self.active, self.dropped):
-            f.fill(0)
-
-
 @ti.func
 def _segment(p, s, e, k, band):
     """Closest point to p of edge k (s -> e), and its feature: a vertex within band of an end."""
@@ -248,7 +198,7 @@ def mesh_sum(i, p, v, omega, r, root_m, k_n, b_n, k_t, b_t, mu, dt, friction: ti
     spring_dashpot, dt [s]. q is the contact point on the mesh, f the force on the particle, as in
     wall_sum. Triangles come from the one grid cell holding the centre, in increasing index; a
     centre inside a closed mesh within r of a face leaves through the nearest such face, deeper it
-    feels nothing from the mesh. hist (MeshHistory) keeps the springs (with friction) and the count
+    feels nothing from the mesh. hist (engine.fields.MeshSlots) keeps the springs (with friction) and the count
     of dropped contacts."""
     m = ti.static(hist.slots)
     x = _body(p, cos_a, sin_a)

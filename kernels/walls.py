@@ -1,6 +1,5 @@
-"""Boundary forces, analytic: floor plane z = 0, cylindrical shell r = R, blade plates, disc.
-
-Exact closest points, no meshes. The impeller turns at `spin` [rad/s] about +z; a wall point q
+"""Boundary forces: floor plane z = 0, cylindrical shell r = R, blade plates, disc (analytic, exact
+closest points), and a mesh impeller (kernels/mesh.py). The impeller turns at `spin` [rad/s] about +z; a wall point q
 moves at spin * (-q_y, q_x, 0). Wall contacts use the contact law with m_eff = m and keep their
 own tangential spring per wall slot in s.xi_wall (N, W, 3): slot 0 floor, 1 shell, 2 lid (plane
 z = lid_height), 3 + k blade plate k (none without a blade), at the angles of model.geometry.Blade. Which walls exist, m.walls
@@ -12,8 +11,9 @@ from dataclasses import dataclass
 import taichi as ti
 
 from .law import spring_dashpot
+from .mesh import mesh_sum
 
-NONE, BLADE, DISC = 0, 1, 2
+NONE, BLADE, DISC, MESH = 0, 1, 2, 3
 
 
 # where the walls are [m], entries of the vector m.wall[None]: shell radius, lid height, disc
@@ -30,7 +30,7 @@ class WallKinds:
     floor: bool
     shell: bool
     lid: bool
-    impeller: int  # NONE, BLADE or DISC
+    impeller: int  # NONE, BLADE, DISC or MESH
     plate_angles: tuple  # of each blade plate from the impeller's angle [rad] (model.geometry.Blade)
 
     @property
@@ -155,4 +155,12 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
                     s.xi_wall[i, slot] = ti.Vector([0.0, 0.0, 0.0])
     if ti.static(m.friction):
         s.wall_touch[i] = now
+    if ti.static(m.walls.impeller == MESH):  # m.mesh (engine.fields.MeshModel), s.mesh (MeshSlots)
+        f, t, w, pw_mesh, moment_mesh = mesh_sum(i, p, s.v[i], s.omega[i], r, root_m, k_n, b_n, k_t, b_t, mu, dt,
+                                                 m.friction, spin, cos_a, sin_a, m.mesh, s.mesh)
+        f_i += f
+        t_i += t
+        worst = ti.max(worst, w)
+        power += pw_mesh
+        moment += moment_mesh
     return f_i, t_i, worst, power, moment

@@ -12,7 +12,8 @@ import pytest
 import mixerlab.lab.scenes
 from mixerlab.settings.config import ConfigError
 from mixerlab.lab.controller import Controller
-from mixerlab.lab.scenes import blade_intrusions
+from mixerlab.lab.scenes import impeller_intrusions
+from mixerlab.model.geometry import MeshImpeller
 from mixerlab.model.scene import Blade, Disc
 from mixerlab.engine.simulator import SimulationError
 
@@ -216,10 +217,28 @@ def test_impeller_switch_takes_effect_and_blade_returns_clear(ctrl):
     blade = ctrl.sim.scene.impeller
     assert isinstance(blade, Blade)
     r = snap.frame.radius
-    inside = blade_intrusions(snap.frame.x, r, blade, snap.frame.impeller_angle, 0.02 * 2 * r.mean())
+    inside = impeller_intrusions(snap.frame.x, r, blade, snap.frame.impeller_angle, 0.02 * 2 * r.mean())
     assert not inside.any()  # spheres in the blade's way were moved before it came back
     snap = ctrl.wait_for(lambda s: s.status["steps"] > snap.status["steps"] + 300, 60)
     assert snap.status["phase"] == "running" and snap.status["max_overlap"] < 0.1
+
+
+def test_the_lab_offers_the_shipped_meshes_and_switches_to_one(ctrl):
+    """The impeller menu lists the shipped meshes; choosing the pitched one builds it scaled with the
+    shell, moves the spheres in its way, and the bed goes on stirring against it."""
+    assert {"blade", "disc", "mesh:pitched-3", "mesh:paper-blade"} <= set(ctrl.impellers)
+    with pytest.raises(ValueError, match="impeller 'mesh:none'"):
+        ctrl.set_impeller("mesh:none")
+    ctrl.set_impeller("mesh:pitched-3")
+    snap = ctrl.wait_for(lambda s: s.status["impeller"] == "mesh:pitched-3", 120)
+    pitched = snap.impeller
+    assert isinstance(pitched, MeshImpeller) and not snap.status["warning"]
+    assert pitched.tip_radius == pytest.approx(0.050 * ctrl.config.shell.radius_m / 0.070, rel=1e-6)
+    r = snap.frame.radius
+    assert not impeller_intrusions(snap.frame.x, r, pitched, snap.frame.impeller_angle, 0.02 * 2 * r.mean()).any()
+    snap = ctrl.wait_for(lambda s: s.status["steps"] > snap.status["steps"] + 300, 120)
+    assert snap.status["phase"] == "running" and snap.status["max_overlap"] < 0.1
+    assert snap.status["impeller_torque_Nm"] != 0.0
 
 
 def test_stability_guard_pauses_and_reports(ctrl):

@@ -15,7 +15,8 @@ import trimesh
 
 from mixerlab.kernels import mesh as kernel_mesh
 from mixerlab.kernels.law import spring_dashpot
-from mixerlab.kernels.mesh import MeshFields, MeshHistory, mesh_sum
+from mixerlab.engine.fields import MeshModel, MeshSlots
+from mixerlab.kernels.mesh import mesh_sum
 from mixerlab.kernels.walls import blade_contact
 from mixerlab.model import mesh as model_mesh
 from mixerlab.model.mesh import ImpellerMesh, box_mesh, build_grid, pitched_mesh
@@ -81,8 +82,8 @@ def rt():
 
     class Runtime:
         probe = Probe()
-        hist = MeshHistory(N, ti.f32)
-        hist1 = MeshHistory(N, ti.f32, slots=1)
+        hist = MeshSlots(N, ti.f32)
+        hist1 = MeshSlots(N, ti.f32, slots=1)
 
         def mesh(self, x, mesh, v=None, omega=None, spin=0.0, angle=0.0, hist=None, clear=True):
             hist = hist or self.hist
@@ -108,7 +109,7 @@ def rt():
 
 def fields(tm, margin=2 * R, cell=None):
     mesh = ImpellerMesh.from_trimesh(tm)
-    return MeshFields.from_mesh(mesh, ti.f32, build_grid(mesh, margin, cell))
+    return MeshModel(mesh, build_grid(mesh, margin, cell), ti.f32)
 
 
 LO, HI = np.array([PLATE[0], -PLATE[2], PLATE[3]]), np.array([PLATE[1], PLATE[2], PLATE[4]])

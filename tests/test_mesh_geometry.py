@@ -45,12 +45,12 @@ def test_loader_errors_name_the_setting(tmp_path):
     for scale in (0.0, -1.0, float("nan"), float("inf"), "1"):
         assert _error(cube, scale=scale).startswith(f"impeller.mesh_scale = {scale!r}: must be a finite number > 0")
     for offset in ((0, 0), (0, 0, float("nan")), ("a", 0, 0), None):
-        assert _error(cube, offset=offset).startswith("impeller.mesh_offset_m")
+        assert _error(cube, offset=offset).startswith("impeller.mesh_offset_{x,y,z}_m")
     flat = _obj(tmp_path / "flat.obj", vertices=BOX_V + [(0.2, 0.2, 0.5), (0.4, 0.4, 0.5), (0.6, 0.6, 0.5)],
                 faces=BOX_F + [(9, 10, 11)])  # a cube plus a zero-area (collinear) triangle, index 12
     assert "degenerate triangles: 1" in _error(flat) and "first index 12" in _error(flat)
     wide = _error(cube, offset=(0.5, 0, 0), shell_radius=1.2, shell_height=2)
-    assert wide.startswith("impeller.mesh_offset_m = (0.5, 0.0, 0.0)") and "radius" in wide and "1.2" in wide
+    assert wide.startswith("impeller.mesh_offset_{x,y,z}_m = (0.5, 0.0, 0.0)") and "radius" in wide and "1.2" in wide
     assert "z = -0.5" in _error(cube, offset=(0, 0, -0.5), shell_radius=2, shell_height=2)
     assert "allowed 0 <= z <= 0.5" in _error(cube, shell_radius=2, shell_height=0.5)
     lidless = _obj(tmp_path / "lidless.obj", faces=BOX_F[:2] + BOX_F[4:])

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mixerlab.kernels import status as st
-from mixerlab.model.geometry import Blade
+from mixerlab.model.geometry import Blade, MeshImpeller
 
 if TYPE_CHECKING:
     from mixerlab.engine.simulator import Simulator
@@ -41,7 +41,7 @@ def diagnose(sim: Simulator, status: np.ndarray, speed_limit: float) -> str:
 
 
 def overlap_partner(sim: Simulator, k: int, x: np.ndarray) -> str:
-    """What slot-k particle overlaps most: a neighbour, the floor, the shell, the lid, else the blade."""
+    """What slot-k particle overlaps most: a neighbour, the floor, the shell, the lid, else the impeller."""
     r = sim.scene.radius[sim.ids]
     rows, rows_n = sim.state.nbr.to_numpy()[sim.list_buffer], sim.state.nbr_n.to_numpy()[sim.list_buffer]
     used = np.arange(rows.shape[1])[None, :] < rows_n[:, None]
@@ -57,6 +57,6 @@ def overlap_partner(sim: Simulator, k: int, x: np.ndarray) -> str:
     if len(pair):
         candidates[f"particle {int(sim.ids[nbr[np.argmax(pair)]])}"] = float(pair.max())
     name, value = max(candidates.items(), key=lambda kv: kv[1])
-    if value < 0.5 * sim.scene.overlap_limit and isinstance(sc.impeller, Blade):
-        return "the blade"
+    if value < 0.5 * sim.scene.overlap_limit and isinstance(sc.impeller, (Blade, MeshImpeller)):
+        return "the blade" if isinstance(sc.impeller, Blade) else "the impeller mesh"
     return name

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
 
 from mixerlab.kernels import status as st
+from mixerlab.model.budget import MESH_SLOTS
 from mixerlab.kernels.walls import WALL_SIZE, WallKinds
 from mixerlab.settings.units import rpm_to_rad_s
 
@@ -100,3 +102,64 @@ class Control:
     def spin(self) -> float:
         """Signed impeller angular velocity [rad/s]."""
         return self.direction * rpm_to_rad_s(self.rpm)
+
+
+def _new(fb: ti.FieldsBuilder | None, dtype, shape=(), vector: int = 0):
+    """A field placed in fb, or (fb None: tests of a kernel alone) one Taichi places itself."""
+    if fb is not None:
+        return _field(fb, dtype, shape, vector)
+    return ti.Vector.field(vector, dtype, shape) if vector else ti.field(dtype, shape)
+
+
+class MeshModel:
+    """A mesh impeller (model.mesh.ImpellerMesh and its MeshGrid) as the fields kernels/mesh.py reads:
+    vertices, normals, neighbour perpendiculars, vertex edge directions [m, unit] in fp; triangles,
+    neighbours, edge and vertex owners, the vertex CSR and the grid's CSR as int32; 0-d origin [m],
+    inv_cell [1/m], dims, eps (the mesh tolerance [m]). `closed` is compiled in. Placed in fb, then
+    filled by load() once fb is finalized (fb None: filled at once)."""
+
+    _ARRAYS = {"vertices": ("vertices", True), "normals": ("normals", True), "triangles": ("triangles", False),
+               "neighbours": ("neighbours", False), "perp": ("neighbour_perp", True), "edge_owner": ("edge_owner", False),
+               "vertex_owner": ("vertex_owner", False), "vertex_start": ("vertex_start", False),
+               "vertex_dirs": ("vertex_dirs", True)}
+
+    def __init__(self, mesh, grid, fp, fb: ti.FieldsBuilder | None = None):
+        self.closed = bool(mesh.closed)
+        self._fp = fp
+        for name, (attr, real) in self._ARRAYS.items():
+            a = np.asarray(getattr(mesh, attr))
+            setattr(self, name, _new(fb, fp if real else ti.i32, a.shape[:-1] if a.ndim > 1 else a.shape,
+                                      a.shape[-1] if a.ndim > 1 else 0))  # vectors of the last axis
+        self.cell_start = _new(fb, ti.i32, np.shape(grid.start))
+        self.cell_items = _new(fb, ti.i32, np.shape(grid.items))
+        self.origin, self.inv_cell = _new(fb, fp, (), 3), _new(fb, fp)
+        self.dims, self.eps = _new(fb, ti.i32, (), 3), _new(fb, fp)
+        if fb is None:
+            self.load(mesh, grid)
+
+    def load(self, mesh, grid) -> None:
+        real = np.float64 if self._fp == ti.f64 else np.float32
+        for name, (attr, is_real) in self._ARRAYS.items():
+            getattr(self, name).from_numpy(np.ascontiguousarray(getattr(mesh, attr), real if is_real else np.int32))
+        self.cell_start.from_numpy(np.asarray(grid.start, np.int32))
+        self.cell_items.from_numpy(np.asarray(grid.items, np.int32))
+        self.origin[None], self.inv_cell[None] = grid.origin.tolist(), 1.0 / grid.cell
+        self.dims[None], self.eps[None] = grid.dims.tolist(), mesh.tolerance
+
+
+class MeshSlots:
+    """Per particle, `slots` mesh contacts (kernels/mesh.py): tangential spring xi (N, slots, 3) [m]
+    (world frame), contact point (N, slots, 3) [m] (body frame), active (N, slots); dropped (N,) counts
+    the contacts lost to a full list."""
+
+    PER_PARTICLE = ("xi", "point", "active", "dropped")
+
+    def __init__(self, n: int, fp, slots: int = MESH_SLOTS, fb: ti.FieldsBuilder | None = None):
+        self.slots = slots
+        self.xi, self.point = _new(fb, fp, (n, slots), 3), _new(fb, fp, (n, slots), 3)
+        self.active, self.dropped = _new(fb, ti.i32, (n, slots)), _new(fb, ti.i32, (n,))
+
+    def clear(self) -> None:
+        """Forget every contact and zero the dropped counts."""
+        for name in self.PER_PARTICLE:
+            getattr(self, name).fill(0)

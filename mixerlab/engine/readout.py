@@ -41,7 +41,8 @@ class Readout:
         """kinetic_energy [J] (translational + rotational), potential_energy [J] (gravity, zero at
         the origin), impeller_work [J] (done on the particles since the start), max_overlap (largest
         overlap / contact diameter since the last take_max_overlap; reading does not reset it),
-        contacts (particle pairs touching), dt_over_tc, steps_per_second (wall clock of step())."""
+        contacts (particle pairs touching), dt_over_tc, steps_per_second (wall clock of step()),
+        mesh_contacts_dropped (a mesh impeller's contacts beyond a particle's slots, since the start)."""
         s = self.state
         m = self.scene.mass[self._ids]
         r = self.scene.radius[self._ids]
@@ -57,6 +58,7 @@ class Readout:
             "dt_over_tc": self.dt / self.t_c,
             "steps_per_second": self._wall_steps / self._wall_seconds if self._wall_seconds > 0 else 0.0,
             "neighbour_slots": s.slots,
+            "mesh_contacts_dropped": int(s.mesh.dropped.to_numpy().sum()) if hasattr(s, "mesh") else 0,
             "rebuilds": self._rebuilds,
         }
 
@@ -154,6 +156,8 @@ class Readout:
                                                                  "work", "angular_impulse")}
         arrays["impeller_work"] = np.array(self._work_taken)
         arrays["max_overlap"] = np.array(self.max_overlap())
+        if hasattr(s, "mesh"):  # a mesh impeller's contact slots
+            arrays.update({f"mesh_{name}": getattr(s.mesh, name).to_numpy() for name in s.mesh.PER_PARTICLE})
         return arrays
 
     def _restore(self, saved: dict) -> None:
@@ -177,3 +181,10 @@ class Readout:
         s.xi.from_numpy(xi)
         s.touch.fill(-1)  # every slot may hold a spring
         s.wall_touch.fill(-1)
+        if hasattr(s, "mesh"):  # a state saved without a mesh (another impeller) starts with no mesh contacts
+            for name in s.mesh.PER_PARTICLE:
+                field = getattr(s.mesh, name)
+                if f"mesh_{name}" in saved and saved[f"mesh_{name}"].shape == field.to_numpy().shape:
+                    field.from_numpy(saved[f"mesh_{name}"])
+                else:
+                    field.fill(0)

@@ -19,14 +19,15 @@ from mixerlab.engine import runtime
 from mixerlab.model.budget import MAX_CELLS, neighbour_slots
 from mixerlab.engine.diagnosis import diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control, Model, State
+from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
 from mixerlab.kernels import neighbours, walls
 from mixerlab.kernels import step as kernels_step
 from mixerlab.kernels import status as st
-from mixerlab.kernels.walls import BLADE, DISC, NONE, WALL_SIZE, WallKinds
-from mixerlab.model.geometry import Blade, Disc
+from mixerlab.kernels.walls import BLADE, DISC, MESH, NONE, WALL_SIZE, WallKinds
+from mixerlab.model.geometry import Blade, Disc, MeshImpeller
+from mixerlab.model.mesh import build_grid
 from mixerlab.model.scene import Scene
 
 # Scenes of fewer particles on one thread (or the machine's choice) run every loop on the calling
@@ -76,7 +77,7 @@ class Simulator(Readout):
         self.fp = ti.f64 if self.precision == "float64" else ti.f32
         self.friction = scene.friction
         self.plates = scene.impeller.plates if isinstance(scene.impeller, Blade) else 0
-        self.control = Control(scene.rpm, scene.direction, 0.0)
+        self.control = Control(scene.rpm, scene.direction, scene.angle)
         self.t = 0.0
         self.steps = 0
         self.labels = scene.labels.copy()
@@ -90,6 +91,8 @@ class Simulator(Readout):
         self._means_step = 0  # the step of the last take_impeller_means
         self._old_slots = None  # after a reorder, until the next build: each slot's number in the lists
         self._grid(scene)
+        if isinstance(scene.impeller, MeshImpeller):  # triangles near a centre: those within r_max + skin
+            self._mesh_grid = build_grid(scene.impeller.mesh, float(scene.radius.max()) + scene.skin)
         self._allocate(scene.max_neighbours or neighbour_slots(float(scene.radius.min()), float(scene.radius.max()), scene.skin))
         self._load_model(scene)
         self._load_state(scene.x, scene.v, scene.omega)
@@ -107,6 +110,8 @@ class Simulator(Readout):
         k = int(s.status[st.PARTICLE])
         for history in (s.xi, s.xi_wall):
             history.fill(0)
+        if isinstance(self.scene.impeller, MeshImpeller):
+            s.mesh.clear()
         s.work.fill(0)
         s.angular_impulse.fill(0)
         s.status[st.FLAGS] = 0
@@ -128,11 +133,16 @@ class Simulator(Readout):
         self.dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(int), 1)
 
     def _allocate(self, slots: int) -> None:
-        n = self.scene.n
+        n, imp = self.scene.n, self.scene.impeller
         fb = ti.FieldsBuilder()
         self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds(), self.serial)
         self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
+        if isinstance(imp, MeshImpeller):
+            self.model.mesh = MeshModel(imp.mesh, self._mesh_grid, self.fp, fb)
+            self.state.mesh = MeshSlots(n, self.fp, fb=fb)
         self._tree = fb.finalize()
+        if isinstance(imp, MeshImpeller):
+            self.model.mesh.load(imp.mesh, self._mesh_grid)
 
     def _load_model(self, scene: Scene) -> None:
         ids = self._ids
@@ -211,8 +221,11 @@ class Simulator(Readout):
         perm = np.lexsort((self._ids, key))
         if np.array_equal(perm, np.arange(len(perm))):
             return
-        for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work", "angular_impulse"):
-            field = getattr(s, name)
+        fields = [getattr(s, name) for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work",
+                                                "angular_impulse")]
+        if isinstance(self.scene.impeller, MeshImpeller):
+            fields += [getattr(s.mesh, name) for name in MeshSlots.PER_PARTICLE]
+        for field in fields:
             if field.shape[0] == len(perm):
                 field.from_numpy(field.to_numpy()[perm])
         self._ids = self._ids[perm]
@@ -224,7 +237,8 @@ class Simulator(Readout):
     def _wall_kinds(self) -> WallKinds:
         sc, imp = self.scene, self.scene.impeller
         return WallKinds(floor=bool(sc.floor), shell=sc.shell is not None, lid=sc.shell is not None and sc.shell.lid,
-                         impeller=BLADE if isinstance(imp, Blade) else DISC if isinstance(imp, Disc) else NONE,
+                         impeller=BLADE if isinstance(imp, Blade) else DISC if isinstance(imp, Disc)
+                         else MESH if isinstance(imp, MeshImpeller) else NONE,
                          plate_angles=imp.plate_angles if isinstance(imp, Blade) else ())
 
     def _load_constants(self) -> None:
@@ -335,6 +349,6 @@ class Simulator(Readout):
             return self.scene.speed_limit
         sc = self.scene
         lo, hi = self.domain
-        tip = sc.impeller.tip_radius if isinstance(sc.impeller, Blade) else sc.impeller.radius if isinstance(sc.impeller, Disc) else 0.0
+        tip = sc.impeller.radius if isinstance(sc.impeller, Disc) else getattr(sc.impeller, "tip_radius", 0.0)
         fall = math.sqrt(2.0 * float(np.linalg.norm(sc.gravity)) * float(hi[2] - lo[2]))
         return 10.0 * max(abs(self.control.spin) * tip, fall, self._initial_speed, 0.1)

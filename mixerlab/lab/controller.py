@@ -36,7 +36,7 @@ from mixerlab.engine.simulator import Simulator
 from mixerlab.io.bedcache import DEFAULT_DIRECTORY as DEFAULT_BED_CACHE
 from mixerlab.settings.config import COLOURINGS, MAX_DT_FRACTION, Config, dt_fraction_of
 from mixerlab.lab.loop import SimulationLoop
-from mixerlab.lab.scenes import IMPELLERS
+from mixerlab.lab.scenes import IMPELLERS, lab_kind
 from mixerlab.lab.snapshot import Rate, Snapshot, Subscription
 
 log = logging.getLogger(__name__)
@@ -94,7 +94,7 @@ class Controller(SimulationLoop):
         imp = config.impeller
         self.rpm = float(imp.rpm)
         self.direction = int(imp.direction)
-        self.impeller = imp.type if imp.type in IMPELLERS else "blade"
+        self.impeller = lab_kind(config)
         self.colouring = config.protocol.colouring
         self.paused = False
         self.dt_fraction = dt_fraction_of(config)
@@ -141,10 +141,15 @@ class Controller(SimulationLoop):
             raise ValueError(f"rpm = {rpm!r}: must be a finite number >= 0")
         self._request("rpm", rpm)
 
+    @property
+    def impellers(self) -> tuple[str, ...]:
+        """The impellers the lab offers: IMPELLERS, and 'mesh' when the preset has its own mesh."""
+        return IMPELLERS + (("mesh",) if lab_kind(self.config) == "mesh" else ())
+
     def set_impeller(self, kind: str) -> None:
-        """Switch the impeller: 'blade' or 'disc' (state carried over, no recompile after the first)."""
-        if kind not in IMPELLERS:
-            raise ValueError(f"impeller '{kind}': allowed {', '.join(IMPELLERS)}")
+        """Switch the impeller: one of `impellers` (state carried over, no recompile after the first)."""
+        if kind not in self.impellers:
+            raise ValueError(f"impeller '{kind}': allowed {', '.join(self.impellers)}")
         self._request("impeller", kind)
 
     def set_colouring(self, colouring: str) -> None:

@@ -1,6 +1,6 @@
 """Building, settling, resetting and switching the lab's scenes: one Simulator per impeller kind,
-the settled bed kept for reset, and the bed carried across an impeller switch (a blade that appears
-in a bed that grew into its place first makes room)."""
+the settled bed kept for reset, and the bed carried across an impeller switch (a blade or mesh that
+appears in a bed that grew into its place first makes room)."""
 from __future__ import annotations
 
 import logging
@@ -10,15 +10,30 @@ import time
 import numpy as np
 
 from mixerlab.engine.simulator import Simulator
-from mixerlab.model.geometry import Blade, impeller_for
+from mixerlab.model.geometry import MESH_KIND, Blade, MeshImpeller, impeller_for, mesh_file, shipped_mesh_scale
 from mixerlab.model.scene import Scene
 from mixerlab.protocol.schedule import Schedule
-from mixerlab.settings.config import IMPELLERS as config_impellers
+from mixerlab.settings.presets import MESH_DIR
+from mixerlab.settings.errors import ConfigError
 from mixerlab.settings.config import COLOURINGS, Config, dt_fraction_of
 
 log = logging.getLogger(__name__)
 
-IMPELLERS = tuple(k for k in config_impellers if k != "none")  # what the lab can switch between
+# what the lab can switch between: the analytic impellers and the shipped meshes (in mm), by name
+IMPELLERS = ("blade", "disc", *(f"{MESH_KIND}{p.stem}" for p in sorted(MESH_DIR.glob("*.stl"))))
+
+
+def lab_kind(config: Config) -> str:
+    """The lab's name of config's impeller: blade, disc, mesh:NAME for a shipped mesh at the scale and
+    place the lab gives it (shipped_mesh_scale), else mesh (the preset's own); no impeller: the blade."""
+    imp = config.impeller
+    if imp.type == "mesh":
+        path = mesh_file(imp.mesh_path)
+        scale = shipped_mesh_scale(config.shell.radius_m)
+        shipped = path.parent == MESH_DIR and path.suffix == ".stl" and math.isclose(imp.mesh_scale, scale) and not any(
+            (imp.mesh_offset_x_m, imp.mesh_offset_y_m, imp.mesh_offset_z_m))
+        return f"{MESH_KIND}{path.stem}" if shipped else "mesh"
+    return imp.type if imp.type in ("blade", "disc") else "blade"
 
 
 class SceneKeeper:
@@ -45,7 +60,7 @@ class SceneKeeper:
         self.warning = ""
         self._publish(force=True)
         start = time.perf_counter()
-        preset_kind = config.impeller.type if config.impeller.type in IMPELLERS else "blade"
+        preset_kind = lab_kind(config)
         wanted = preset_kind if first else self.impeller
         if first:
             self.dt_fraction = dt_fraction_of(config)
@@ -152,8 +167,8 @@ class SceneKeeper:
                 w = min(have.shape[1], shape[1])
                 fitted[:, :w] = have[:, :w]
             arrays["xi_wall"] = fitted
-        if isinstance(sim.scene.impeller, Blade):
-            self.timings["blade_moved"] = _make_room_for_blade(arrays, meta, sim.scene)
+        if isinstance(sim.scene.impeller, (Blade, MeshImpeller)):
+            self.timings["blade_moved"] = _make_room(arrays, meta, sim.scene)
         sim.load_state(arrays, meta)
 
     def _switch(self, kind: str) -> None:
@@ -164,8 +179,19 @@ class SceneKeeper:
         target = self._sims.get(kind)
         built = target is None
         if built:
-            scene = self.sim.scene.replace(impeller=impeller_for(self.config, kind))
-            target = self._new_sim(scene, self.config)
+            try:
+                scene = self.sim.scene.replace(impeller=impeller_for(self.config, kind))
+                if isinstance(scene.impeller, (Blade, MeshImpeller)):  # built where the bed is now, made room in
+                    self.timings["blade_moved"] = _make_room(arrays, meta, scene)
+                    order = np.empty_like(arrays["ids"])
+                    order[arrays["ids"]] = np.arange(len(order))
+                    scene = scene.replace(x=np.asarray(arrays["x"], float)[order], v=np.zeros_like(scene.v),
+                                          omega=np.zeros_like(scene.omega), angle=float(meta["angle"]))
+                target = self._new_sim(scene, self.config)
+            except ConfigError as exc:  # e.g. a mesh that does not fit this shell: keep the impeller there is
+                self.warning = f"impeller {kind} refused: {exc}"
+                self._publish(force=True)
+                return
             self._sims[kind] = target
         self._load_into(target, arrays, meta)
         target.dt = self.dt_fraction * target.t_c
@@ -180,30 +206,31 @@ class SceneKeeper:
         self._publish(force=True)  # the first snapshot of the new impeller is the state at the switch
 
 
-def blade_intrusions(x: np.ndarray, radius: np.ndarray, blade: Blade, angle: float, tolerance: float = 0.0) -> np.ndarray:
-    """Mask (N,) of spheres (centres x (N, 3) [m], radii (N,) [m]) that a blade at `angle` [rad]
-    would overlap by more than `tolerance` [m] (Blade.distance)."""
-    return blade.distance(x, angle) < radius - tolerance
+def impeller_intrusions(x: np.ndarray, radius: np.ndarray, impeller: Blade | MeshImpeller, angle: float,
+                        tolerance: float = 0.0) -> np.ndarray:
+    """Mask (N,) of spheres (centres x (N, 3) [m], radii (N,) [m]) that a blade or mesh impeller at
+    `angle` [rad] would overlap by more than `tolerance` [m] (its `distance`)."""
+    return impeller.distance(x, angle) < radius - tolerance
 
 
-def _make_room_for_blade(arrays: dict, meta: dict, scene: Scene) -> int:
-    """Before a blade appears in a bed that grew into its place (after a disc, or a bed settled
-    with a disc): turn it to the angle that cuts the fewest spheres, and lift those spheres onto a
-    loose lattice above the bed, at rest, where they fall back in. Edits arrays/meta in place;
-    returns how many spheres were moved."""
+def _make_room(arrays: dict, meta: dict, scene: Scene) -> int:
+    """Before a blade or mesh appears in a bed that grew into its place (after a disc, or a bed
+    settled with another impeller): turn it to the angle that cuts the fewest spheres (of 180, or
+    of 12 for a mesh, whose distance costs more), and lift those spheres onto a loose lattice above
+    the bed, at rest, where they fall back in. Edits arrays/meta in place; returns how many moved."""
     blade = scene.impeller
     x = np.asarray(arrays["x"], float)
     r = scene.radius[np.asarray(arrays["ids"])]
     tol = 0.02 * 2.0 * float(r.mean())  # the contact law takes small overlaps in its stride
     angle = float(meta["angle"])
-    hit = blade_intrusions(x, r, blade, angle, tol)
+    hit = impeller_intrusions(x, r, blade, angle, tol)
     if not hit.any():
         return 0
-    trials = angle + np.linspace(0.0, 2.0 * math.pi, 181)[:-1]
-    counts = [int(blade_intrusions(x, r, blade, a, tol).sum()) for a in trials]
+    trials = angle + np.linspace(0.0, 2.0 * math.pi, 181 if isinstance(blade, Blade) else 13)[:-1]
+    counts = [int(impeller_intrusions(x, r, blade, a, tol).sum()) for a in trials]
     best = int(np.argmin(counts))
     angle = float(trials[best])
-    hit = blade_intrusions(x, r, blade, angle, tol)
+    hit = impeller_intrusions(x, r, blade, angle, tol)
     meta["angle"] = angle
     if not hit.any():
         return 0
@@ -215,8 +242,8 @@ def _make_room_for_blade(arrays: dict, meta: dict, scene: Scene) -> int:
     gx, gy = np.meshgrid(g, g)
     keep = gx**2 + gy**2 <= R * R
     layer = np.stack([gx[keep], gy[keep]], axis=1)
-    # lift clear of the blade's top too, so no lifted sphere lands inside it
-    z = max(float((x[:, 2] + r).max()), blade.floor_clearance + blade.height) + 0.6 * d
+    # lift clear of the impeller's top too, so no lifted sphere lands inside it
+    z = max(float((x[:, 2] + r).max()), blade.top) + 0.6 * d
     spots = []
     while len(spots) < hit.sum():
         spots.extend(np.column_stack([layer, np.full(len(layer), z)]))

@@ -34,6 +34,9 @@ def neighbour_slots(radius_min: float, radius_max: float, skin: float) -> int:
     return max(8, math.ceil(0.5 * PACKING_LIMIT * shell / r0**3))
 
 
+MESH_SLOTS = 4  # mesh contacts a particle keeps (engine.fields.MeshSlots)
+
+
 def field_bytes_per_particle(slots: int, wall_slots: int, float_bytes: int, friction: bool) -> int:
     """Bytes of the simulator's fields per particle (simulator.Model and State)."""
     per_slot = 2 * 4 + 4 + 4 + 6 * float_bytes + (6 * float_bytes if friction else 0)  # nbr, rev, rpos, rf rc, xi
@@ -55,7 +58,8 @@ def memory_bytes(config: Config, n: int) -> dict[str, int]:
     fp = 8 if num.precision == "float64" else 4
     friction = any(m.friction > 0 for m in (config.material.particle_particle, config.material.particle_wall))
     wall_slots = 3 + (config.impeller.blade_arms if config.impeller.type == "blade" else 0)
-    fields = n * field_bytes_per_particle(slots, wall_slots, fp, friction) + 12 * cell_count(config)
+    mesh_slots = MESH_SLOTS * (6 * fp + 4) + 4 if config.impeller.type == "mesh" else 0  # engine.fields.MeshSlots
+    fields = n * (field_bytes_per_particle(slots, wall_slots, fp, friction) + mesh_slots) + 12 * cell_count(config)
     return {"fill": FILL_TEMPORARIES * 3 * 8 * lattice_site_count(config), "particles": SCENE_BYTES * n,
             "fields": fields, "checkpoint copy": fields // 2}
 

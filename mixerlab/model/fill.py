@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from mixerlab.model.budget import check_memory
-from mixerlab.model.geometry import impeller_for
+from mixerlab.model.geometry import Blade, MeshImpeller, impeller_for
 from mixerlab.settings.config import Config, ConfigError
 
 SETTLED_SOLIDS_FRACTION = 0.60
@@ -31,7 +31,7 @@ def particle_count(config: Config) -> int:
 
 
 def lattice_sites(config: Config) -> np.ndarray:
-    """Candidate centres [m] (M, 3), bottom layer first, clear of floor, shell and blade at angle 0."""
+    """Candidate centres [m] (M, 3), bottom layer first, clear of floor, shell and impeller at angle 0."""
     p, s, imp = config.particles, config.shell, config.impeller
     d = p.diameter_max_m
     a = p.fill_spacing * d
@@ -41,7 +41,8 @@ def lattice_sites(config: Config) -> np.ndarray:
     gx, gy = np.meshgrid(g, g, indexing="xy")
     layer = np.stack([gx.ravel(), gy.ravel()], axis=1)
     layer = layer[np.hypot(layer[:, 0], layer[:, 1]) <= r_fit]
-    blade = impeller_for(config) if imp.type == "blade" else None
+    impeller = impeller_for(config) if imp.type in ("blade", "mesh") else None
+    blade = impeller if isinstance(impeller, Blade) else None
     if blade is not None:
         layer = layer[~blade.footprint(layer, 0.5 * a)]
     n_layers = int((s.height_m - 0.5 * a) // a)
@@ -51,6 +52,8 @@ def lattice_sites(config: Config) -> np.ndarray:
         top = blade.floor_clearance + blade.height
         blocked = blade.footprint(sites[:, :2], 0.5 * a) & (sites[:, 2] < top + 0.5 * a)
         sites = sites[~blocked]
+    if isinstance(impeller, MeshImpeller):  # clear of the mesh in 3-D (a mesh may leave room below it)
+        sites = sites[impeller.distance(sites) >= 0.5 * a]
     return sites
 
 

@@ -176,7 +176,7 @@ def load_mesh(path, scale=1.0, offset=(0.0, 0.0, 0.0), shell_radius=None, shell_
     except (TypeError, ValueError):
         shift = np.full(3, np.nan)
     if not np.all(np.isfinite(shift)):
-        raise MeshError(f"impeller.mesh_offset_m = {offset!r}: must be three finite numbers (x, y, z) [m]")
+        raise MeshError(f"impeller.mesh_offset_{{x,y,z}}_m = {offset!r}: must be three finite numbers (x, y, z) [m]")
     file = Path(path)
     if file.suffix.lower() not in EXTENSIONS:
         raise MeshError(f"{where}: unsupported extension '{file.suffix}' (allowed: {', '.join(EXTENSIONS)})")
@@ -206,7 +206,7 @@ def _validated(tm, where, shell_radius, shell_height, need_closed, scale, shift)
     if len(degenerate):
         raise MeshError(f"{where}: degenerate triangles: {len(degenerate)} (area below (1e-6 x bounding-box diagonal)^2 = "
                         f"{(DEGENERATE_REL * diagonal) ** 2:.3g} m^2; first index {degenerate[0]}); repair the mesh")
-    placed = f"impeller.mesh_offset_m = {tuple(float(v) for v in shift)!r} (with impeller.mesh_scale = {scale!r})"
+    placed = f"impeller.mesh_offset_{{x,y,z}}_m = {tuple(float(v) for v in shift)!r} (with impeller.mesh_scale = {scale!r})"
     radius = np.hypot(x[:, 0], x[:, 1])
     slack = 1e-9 * max(shell_radius or 0.0, shell_height or 0.0)
     if shell_radius is not None and radius.max() > shell_radius + slack:
@@ -279,3 +279,30 @@ def pitched_mesh(*, blades=3, tip_radius, hub_radius, height, thickness, pitch_d
         plate.apply_transform(trimesh.transformations.rotation_matrix(2.0 * math.pi * k / blades, (0, 0, 1)))
         parts.append(plate)
     return trimesh.util.concatenate(parts)
+
+
+def winding_number(mesh: ImpellerMesh, points: np.ndarray) -> np.ndarray:
+    """Generalised winding number (N,) of a closed mesh at points (N, 3) [m] (Jacobson et al. 2013):
+    the triangles' solid angles over 4 pi; >= 1 inside (overlapping components add up), 0 outside."""
+    p = np.asarray(points, dtype=np.float64)
+    total = np.zeros(len(p))
+    for tri in mesh.vertices[mesh.triangles]:
+        a, b, c = (tri[k] - p for k in range(3))
+        la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+        det = np.einsum("ij,ij->i", a, np.cross(b, c))
+        den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la \
+            + np.einsum("ij,ij->i", c, a) * lb
+        total += 2.0 * np.arctan2(det, den)
+    return total / (4.0 * math.pi)
+
+
+def distance(mesh: ImpellerMesh, points: np.ndarray) -> np.ndarray:
+    """Distance (N,) [m] from points (N, 3) [m] to the mesh's surface, 0 inside a closed mesh."""
+    p = np.asarray(points, dtype=np.float64)
+    best = np.full(len(p), np.inf)
+    for tri in mesh.vertices[mesh.triangles]:
+        q = trimesh.triangles.closest_point(np.broadcast_to(tri, (len(p), 3, 3)), p)
+        best = np.minimum(best, np.linalg.norm(p - q, axis=1))
+    if mesh.closed and len(p):
+        best[winding_number(mesh, p) > 0.5] = 0.0
+    return best

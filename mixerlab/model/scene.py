@@ -55,7 +55,7 @@ class Scene:
     densities [kg/m^3], labels) plus boundaries, materials, gravity [m/s^2] and time step.
 
     Boundaries: `floor` (plane z = 0), `shell`, `impeller` (Blade, Disc or None). `rpm` and
-    `direction` set the impeller's turning rate about +z. `dt` [s] overrides `dt_fraction` of t_c.
+    `direction` set the impeller's turning rate about +z, `angle` [rad] where it starts. `dt` [s] overrides `dt_fraction` of t_c.
     `domain_lo`/`domain_hi` [m] bound the neighbour grid; a particle leaving it stops the run.
     Guards: a contact overlapping more than `overlap_limit` of the contact diameter, or a particle
     faster than `speed_limit` [m/s] (None: automatic, see Simulator.speed_limit) stops the run;
@@ -73,6 +73,7 @@ class Scene:
     impeller: Blade | Disc | None = None
     rpm: float = 0.0
     direction: int = 1
+    angle: float = 0.0
     particle_particle: Material = Material()
     particle_wall: Material = Material()
     gravity: tuple = (0.0, 0.0, -9.81)

@@ -221,6 +221,8 @@ def describe_mixer(parameters: dict, n_particles: int) -> str:
                     f"{mm(wall)} from the wall and {mm(imp.blade_floor_clearance_m)} above the floor")
     elif imp.type == "disc":
         impeller = f"a disc of radius {mm(imp.disc_radius(R))} on the floor"
+    elif imp.type == "mesh":
+        impeller = f"the mesh impeller {imp.mesh_path} (x {imp.mesh_scale:g} m per unit)"
     else:
         impeller = "no impeller"
     k = c.material.particle_particle.stiffness_n_N_m

@@ -48,6 +48,13 @@ DESCRIPTIONS = {
     "impeller.blade_thickness_m": "blade plate thickness [m]; assumption: 0.005",
     "impeller.blade_floor_clearance_m": "gap between blade and floor [m], >= 0; assumption: 0",
     "impeller.disc_radius_m": "radius of the turning floor disc [m]; 0 = R - 2 mm (the assumption)",
+    "impeller.mesh_path": "type mesh: a closed triangle mesh (STL, OBJ or PLY) in the impeller's frame, turning "
+                          "about +z; a relative path is looked up from the current folder, then among the shipped "
+                          "presets (e.g. meshes/pitched-3.stl)",
+    "impeller.mesh_scale": "type mesh: the mesh file's length unit [m] (0.001 for a file in mm), > 0",
+    "impeller.mesh_offset_x_m": "type mesh: shift of the scaled mesh along x [m]",
+    "impeller.mesh_offset_y_m": "type mesh: shift of the scaled mesh along y [m]",
+    "impeller.mesh_offset_z_m": "type mesh: shift of the scaled mesh along z [m] (e.g. its floor clearance)",
     "particles.diameter_min_m": "smallest sphere diameter [m]; diameters are uniform in [min, max]",
     "particles.diameter_max_m": "largest sphere diameter [m], >= diameter_min_m and < shell.radius_m",
     "particles.density_kg_m3": "particle density [kg/m^3]",

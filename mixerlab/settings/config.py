@@ -51,6 +51,11 @@ class ImpellerConfig:
     blade_thickness_m: float = 0.005
     blade_floor_clearance_m: float = 0.0
     disc_radius_m: float = 0.0
+    mesh_path: str = ""
+    mesh_scale: float = 1.0
+    mesh_offset_x_m: float = 0.0
+    mesh_offset_y_m: float = 0.0
+    mesh_offset_z_m: float = 0.0
 
     def blade_tip_radius(self, shell_radius_m: float) -> float:
         """Distance from the axis to the blade tip [m]: span/2 if a span is set, else R - clearance."""
@@ -260,7 +265,7 @@ def _coerce(hint, value, key: str, source: str):
     raise ConfigError(f"{source}: '{key}' = {value!r} must be a {hint.__name__}")
 
 
-IMPELLERS = ("blade", "disc", "none")
+IMPELLERS = ("blade", "disc", "mesh", "none")
 COLOURINGS = ("quadrants", "annuli", "layers")
 PRECISIONS = ("float32", "float64")
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
@@ -310,6 +315,13 @@ def validate(c: Config) -> None:
              imp.blade_height_m, f"blade top must be below the shell top ({s.height_m:g} m)")
     _require(0 < imp.disc_radius(s.radius_m) <= s.radius_m, "impeller.disc_radius_m", imp.disc_radius_m,
              f"must be in (0, shell.radius_m = {s.radius_m:g}]")
+    _require(imp.type != "mesh" or imp.mesh_path != "", "impeller.mesh_path", imp.mesh_path,
+             "impeller.type = \"mesh\" needs a mesh file (STL, OBJ or PLY), e.g. \"meshes/pitched-3.stl\"")
+    _require(math.isfinite(imp.mesh_scale) and imp.mesh_scale > 0, "impeller.mesh_scale", imp.mesh_scale,
+             "must be a finite number > 0 (the mesh's length unit in m, e.g. 0.001 for mm)")
+    for axis in "xyz":
+        value = getattr(imp, f"mesh_offset_{axis}_m")
+        _require(math.isfinite(value), f"impeller.mesh_offset_{axis}_m", value, "must be a finite number [m]")
     _positive(p, "particles.", "diameter_min_m", "diameter_max_m", "density_kg_m3", "bed_depth_m")
     _require(p.diameter_max_m >= p.diameter_min_m, "particles.diameter_max_m", p.diameter_max_m,
              f"must be >= particles.diameter_min_m = {p.diameter_min_m:g}")

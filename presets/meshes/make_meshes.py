@@ -1,7 +1,8 @@
 """Write the preset impeller meshes as binary STL in millimetres (presets use mesh_scale = 0.001).
 
-paper-blade.stl: the blade of presets/paper-blade-quadrants.toml ([shell] and [impeller] blade_*
-keys: tip at half the span, or at the shell radius less the wall clearance when the span is 0).
+paper-blade.stl, fast-blade.stl: the blades of presets/paper-blade-quadrants.toml and
+fast-blade-quadrants.toml ([shell] and [impeller] blade_* keys: tip at half the span, or at the
+shell radius less the wall clearance when the span is 0).
 pitched-3.stl: three blades inclined 45 degrees on a hub, for a shell of radius 70 mm.
 
     python presets/meshes/make_meshes.py [--out DIR]    (default: this folder)
@@ -13,15 +14,15 @@ from pathlib import Path
 from mixerlab.model.mesh import blade_mesh, pitched_mesh
 
 HERE = Path(__file__).resolve().parent
-PAPER = HERE.parent / "paper-blade-quadrants.toml"
+PRESETS = HERE.parent
 MM_PER_M = 1000.0
 PITCHED = dict(blades=3, tip_radius=0.050, hub_radius=0.008, height=0.020, thickness=0.003, pitch_deg=45.0,
                floor_clearance=0.005)  # [m]
 
 
-def paper_blade():
-    """The paper preset's blade, in metres."""
-    with open(PAPER, "rb") as f:
+def preset_blade(name: str):
+    """The blade of the shipped preset `name`, in metres."""
+    with open(PRESETS / f"{name}.toml", "rb") as f:
         preset = tomllib.load(f)
     imp, shell = preset["impeller"], preset["shell"]
     span = imp.get("blade_span_m", 0.0)
@@ -35,7 +36,9 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=HERE, help="folder to write the STL files into")
     out = parser.parse_args(argv).out
     out.mkdir(parents=True, exist_ok=True)
-    for name, mesh in (("paper-blade.stl", paper_blade()), ("pitched-3.stl", pitched_mesh(**PITCHED))):
+    meshes = (("paper-blade.stl", preset_blade("paper-blade-quadrants")),
+              ("fast-blade.stl", preset_blade("fast-blade-quadrants")), ("pitched-3.stl", pitched_mesh(**PITCHED)))
+    for name, mesh in meshes:
         mesh.apply_scale(MM_PER_M)
         mesh.export(out / name)
         print(f"{out / name}: {len(mesh.faces)} triangles, watertight {mesh.is_watertight}")
