@@ -35,7 +35,7 @@ BAD_SETTINGS = [
     ("material.particle_particle.damping=viscous", "material.particle_particle.damping", "allowed: dashpot, clamped"),
     ("numerics.dt_s=-1e-6", "numerics.dt_s", "must be 0 (use numerics.dt_fraction)"),
     ("numerics.dt_s=nan", "numerics.dt_s", "must be 0 (use numerics.dt_fraction)"),
-    ("impeller.type=paddle", "impeller.type", "blade, disc, none"),
+    ("impeller.type=paddle", "impeller.type", "blade, disc, mesh, none"),
     ("protocol.colouring=stripes", "protocol.colouring", "quadrants, annuli, layers"),
     ("protocol.settle_s=-1", "protocol.settle_s", ">= 0"),
     ("protocol.spinup_ramp_s=-0.1", "protocol.spinup_ramp_s", ">= 0"),
