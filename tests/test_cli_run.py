@@ -184,7 +184,7 @@ BAD_INPUT = [
     ("rpm nan", {}, [SMOKE, "--set", "impeller.rpm=nan"], "'impeller.rpm' = nan"),
     ("rpm inf in TOML", {"inf.toml": b"[impeller]\nrpm = inf\n"}, ["inf.toml"], "'impeller.rpm' = inf"),
     ("dt above the limit", {}, [SMOKE, "--set", "numerics.dt_fraction=0.2"], "'numerics.dt_fraction' = 0.2"),
-    ("unknown impeller", {}, [SMOKE, "--set", "impeller.type=paddle"], "allowed: blade, disc, none"),
+    ("unknown impeller", {}, [SMOKE, "--set", "impeller.type=paddle"], "allowed: blade, disc, mesh, none"),
     ("unknown colouring", {}, [SMOKE, "--set", "protocol.colouring=stripes"], "allowed: quadrants, annuli"),
     ("missing preset", {}, ["nope.toml"], "'nope.toml' not found"),
     ("malformed TOML", {"bad.toml": b"[shell\nradius_m = 1\n"}, ["bad.toml"], "not valid TOML"),
