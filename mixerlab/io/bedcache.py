@@ -16,7 +16,7 @@ import numpy as np
 
 from mixerlab.settings.config import Config
 from mixerlab.io import load_checkpoint, save_checkpoint
-from mixerlab.io.provenance import digest
+from mixerlab.io.provenance import digest, mesh_digest
 
 if TYPE_CHECKING:
     from mixerlab.engine.simulator import Simulator
@@ -26,8 +26,8 @@ DEFAULT_DIRECTORY = Path(".cache/beds")
 
 def bed_fingerprint(config: Config) -> str:
     """Fingerprint of what shapes the settled bed: shell, impeller geometry (the blade blocks the
-    fill), particles, materials, numerics except the thread count, gravity, seed, settle time and
-    the MixerLab version. The impeller's rpm and direction are left out: it rests while settling."""
+    fill), a mesh impeller's file, particles, materials, numerics except the thread count, gravity,
+    seed, settle time and the MixerLab version. The impeller's rpm and direction are left out: it rests while settling."""
     from mixerlab import __version__
 
     c = config.to_dict()
@@ -35,7 +35,7 @@ def bed_fingerprint(config: Config) -> str:
     numerics = {k: v for k, v in c["numerics"].items() if k != "threads"}
     return digest({"version": __version__, "shell": c["shell"], "impeller": impeller, "particles": c["particles"],
                    "material": c["material"], "numerics": numerics, "gravity_m_s2": c["gravity_m_s2"],
-                   "seed": c["seed"], "settle_s": c["protocol"]["settle_s"]})
+                   "seed": c["seed"], "settle_s": c["protocol"]["settle_s"], "mesh": mesh_digest(config)})
 
 
 @dataclass(frozen=True)

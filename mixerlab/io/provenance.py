@@ -13,6 +13,7 @@ import shlex
 import subprocess
 from pathlib import Path
 
+from mixerlab.model.geometry import mesh_file
 from mixerlab.settings.config import Config
 
 _REPO = Path(__file__).resolve().parents[2]
@@ -62,4 +63,15 @@ def run_fingerprint(config: Config) -> str:
 
     data = config.to_dict()
     del data["output"]["path"], data["numerics"]["threads"], data["guards"]
-    return digest({"version": __version__, "config": data})
+    return digest({"version": __version__, "config": data, "mesh": mesh_digest(config)})
+
+
+def mesh_digest(config: Config) -> str:
+    """SHA-256 (first 20 digits) of a mesh impeller's file ("" without one, or when it cannot be read):
+    the same path with other triangles is another impeller."""
+    if config.impeller.type != "mesh":
+        return ""
+    try:
+        return hashlib.sha256(mesh_file(config.impeller.mesh_path).read_bytes()).hexdigest()[:20]
+    except OSError:
+        return ""
