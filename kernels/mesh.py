@@ -226,7 +226,11 @@ def mesh_sum(i, p, v, omega, r, root_m, k_n, b_n, k_t, b_t, mu, dt, friction: ti
                                                           back_q, merge2)
     slot_of = ti.Vector([-1] * m)
     if ti.static(friction):
-        slot_of = _match(i, points, count, r, hist)
+        busy = count > 0  # contacts now, or slots to clear: most particles are far from the mesh
+        for s in ti.static(range(m)):
+            busy = busy or hist.active[i, s] != 0
+        if busy:
+            slot_of = _match(i, points, count, r, hist)
     f_i = ti.Vector([0.0, 0.0, 0.0])
     t_i = ti.Vector([0.0, 0.0, 0.0])
     worst = 0.0
@@ -250,7 +254,8 @@ def mesh_sum(i, p, v, omega, r, root_m, k_n, b_n, k_t, b_t, mu, dt, friction: ti
             worst = ti.max(worst, deltas[j] / (2.0 * r))
             power += f.dot(wall_v)
             moment += q[0] * f[1] - q[1] * f[0]
-    hist.dropped[i] += dropped
+    if dropped > 0:
+        hist.dropped[i] += dropped
     return f_i, t_i, worst, power, moment
 
 

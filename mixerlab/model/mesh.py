@@ -133,13 +133,15 @@ class MeshGrid:
 def build_grid(mesh: ImpellerMesh, margin: float, cell: float | None = None) -> MeshGrid:
     """The grid for spheres of radius <= margin [m] (the largest particle radius plus a skin).
 
-    The cell size [m] is the larger of the mean edge length and the margin unless given, grown
-    until the grid has at most MAX_CELLS cells; the grid covers the mesh's box grown by the margin.
+    The cell size [m] is the margin unless given (a particle then reads only the triangles whose box
+    comes within about a margin of its cell: a large flat face costs nothing to the particles away
+    from it), grown until the grid has at most MAX_CELLS cells; the grid covers the mesh's box grown
+    by the margin.
     """
     corners = mesh.vertices[mesh.triangles]
     lo_t, hi_t = corners.min(axis=1) - margin, corners.max(axis=1) + margin
     origin, span = lo_t.min(axis=0), hi_t.max(axis=0) - lo_t.min(axis=0)
-    size = cell or max(float(mesh.edge_lengths.mean()), margin)
+    size = cell or margin
     size = max(size, float(np.prod(span) / MAX_CELLS) ** (1.0 / 3.0))
     dims = np.maximum(np.ceil(span / size).astype(np.int64), 1)
     while np.prod(dims) > MAX_CELLS:
