@@ -81,3 +81,34 @@ def test_the_readme_layout_table_matches_the_tree():
     tree = {f"mixerlab/{p.name}" for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
     tree |= {"kernels", "app", "presets", "tests", "benchmarks", "docs"}
     assert rows == tree
+
+
+def test_no_import_cycle_at_module_level():
+    """Module-level imports between mixerlab modules form no cycle (imports inside functions, which
+    run later, and annotation-only imports are not counted)."""
+    modules = {}
+    for path in PACKAGE.rglob("*.py"):
+        name = "mixerlab." + path.relative_to(PACKAGE).with_suffix("").as_posix().replace("/", ".")
+        name = name.removesuffix(".__init__")
+        found = set()
+        for node in ast.parse(path.read_text()).body:  # module level only
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module)
+            elif isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+        modules[name] = {m for m in found if m.startswith("mixerlab.") and m != name}
+    state: dict[str, int] = {}
+
+    def visit(module: str, trail: list[str]) -> None:
+        if state.get(module) == 1:
+            raise AssertionError("import cycle: " + " -> ".join(trail[trail.index(module):] + [module]))
+        if state.get(module) == 2 or module not in modules:
+            return
+        state[module] = 1
+        for other in sorted(modules[module]):
+            visit(other, trail + [module])
+        state[module] = 2
+
+    for module in sorted(modules):
+        visit(module, [])
+    assert len(modules) > 50
