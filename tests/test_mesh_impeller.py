@@ -9,6 +9,7 @@ box's clamp) agree to ~1e-15 m and the forces to 1e-9 relative. A stirred bed is
 chaotic: over 300 steps the two paths stay within 1e-6 m (a few float32 ulps of 0.05 m grown by
 the contacts), far below the 0.1 mm a mixing measure could see.
 """
+import json
 import math
 import os
 import subprocess
@@ -143,3 +144,28 @@ def test_a_bad_mesh_setting_is_one_line_and_exit_2(tmp_path, setting, message):
                            "--set", setting], capture_output=True, text=True, env=ENV, timeout=120)
     assert done.returncode == 2 and message in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_the_sweep_finds_no_difference_between_the_mesh_and_the_analytic_blade(tmp_path):
+    """The smoke mixer's blade as a mesh against the analytic plates, 2 seeds each on a local cluster
+    (the sweep machinery of `mixerlab sweep`; the fast-fidelity study with 4 seeds a point is
+    presets/sweeps/mesh-blade.toml, docs/PERFORMANCE.md): every job runs to the end, % mixed does not
+    differ at 95 % (the Welch interval of the difference holds 0) and the mean run-stage torques
+    agree within 25 % (the fills differ: the mesh is kept clear in 3-D, the plates as columns)."""
+    config = Config.from_toml(ROOT / "presets" / "smoke.toml")
+    blade = Scene.from_config(config).impeller
+    stl = tmp_path / "smoke-blade.stl"
+    blade_mesh(blade.arms, blade.tip_radius, blade.height, blade.thickness, blade.floor_clearance).export(stl)
+    sweep_file = tmp_path / "smoke-mesh.toml"
+    sweep_file.write_text(f'base = "smoke"\nseeds = 2\nreference = {{ "impeller.type" = "blade" }}\n'
+                          f'[set]\n"impeller.mesh_path" = "{stl}"\n[axes]\n"impeller.type" = ["blade", "mesh"]\n')
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "mixerlab.cli", "sweep", str(sweep_file), "--workers", "2",
+                           "--out", str(out)], capture_output=True, text=True, env=ENV, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "4 jobs (4 run now, 0 finished before): 4 ok" in done.stdout
+    points = {(p["impeller.type"], p["measure"]): p for p in json.loads((out / "points.json").read_text())}
+    mixed = points[("mesh", "percent_mixed_at_13_rev.quadrants")]
+    assert mixed["diff_ci95_low"] <= 0 <= mixed["diff_ci95_high"] and not mixed["counts"]
+    torque_mesh, torque_blade = points[("mesh", "mean_torque_run_Nm")], points[("blade", "mean_torque_run_Nm")]
+    assert torque_blade["mean"] > 0 and torque_mesh["mean"] == pytest.approx(torque_blade["mean"], rel=0.25)
