@@ -6,7 +6,6 @@ Tolerances: coordinates are float32 near 0.05 m (ulp 3.7e-9 m); a computed overl
 ulps, so forces K_N * delta (~0.1 N) agree to about 1e-4 relative with the float64 expectation.
 """
 import math
-import os
 
 import numpy as np
 import pytest
@@ -15,6 +14,7 @@ import trimesh
 
 from mixerlab.kernels import mesh as kernel_mesh
 from mixerlab.kernels.law import spring_dashpot
+from mixerlab.engine import runtime
 from mixerlab.engine.fields import MeshModel, MeshSlots
 from mixerlab.kernels.mesh import mesh_sum
 from mixerlab.kernels.walls import blade_contact
@@ -77,8 +77,7 @@ def _plate_kernel(p: ti.template(), spin: float, cos_a: float, sin_a: float):
 @pytest.fixture(scope="module")
 def rt():
     """Taichi as mixerlab's runtime starts it (float32, IEEE arithmetic), a probe and histories."""
-    ti.init(arch=ti.cpu, default_fp=ti.f32, default_ip=ti.i32, cpu_max_num_threads=os.cpu_count(), log_level=ti.WARN,
-            offline_cache=True, fast_math=False)
+    runtime.init("cpu", "float32")  # through mixerlab's runtime, so later simulators know what is running
 
     class Runtime:
         probe = Probe()
