@@ -10,6 +10,7 @@ import pytest
 
 from mixerlab.settings.config import Config
 from mixerlab.model.fill import fill_shell
+from mixerlab.model.geometry import impeller_for
 from mixerlab.io import read_run
 from mixerlab.analysis.bed import measure_bed
 from mixerlab.analysis.labels import colour_labels
@@ -100,7 +101,7 @@ def test_colour_labels():
 @pytest.mark.parametrize("preset", ["classroom", "smoke"])
 def test_fill_has_no_overlapping_pair_and_clears_the_walls(preset):
     config = Config.from_toml(PRESETS / f"{preset}.toml")
-    x, r = fill_shell(config, np.random.default_rng(config.seed))
+    x, r = fill_shell(config, np.random.default_rng(config.seed), impeller_for(config))
     for lo in range(0, len(x), 500):  # brute force over all pairs
         d = np.linalg.norm(x[lo:lo + 500, None, :] - x[None, :, :], axis=2)
         gap = d - (r[lo:lo + 500, None] + r[None, :])

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from mixerlab.model.budget import check_memory
-from mixerlab.model.geometry import Blade, MeshImpeller, impeller_for
+from mixerlab.model.geometry import Blade, MeshImpeller
 from mixerlab.settings.config import Config, ConfigError
 
 SETTLED_SOLIDS_FRACTION = 0.60
@@ -30,9 +30,10 @@ def particle_count(config: Config) -> int:
     return max(1, round(SETTLED_SOLIDS_FRACTION * bed_volume / (math.pi / 6 * mean_d3)))
 
 
-def lattice_sites(config: Config) -> np.ndarray:
-    """Candidate centres [m] (M, 3), bottom layer first, clear of floor, shell and impeller at angle 0."""
-    p, s, imp = config.particles, config.shell, config.impeller
+def lattice_sites(config: Config, impeller) -> np.ndarray:
+    """Candidate centres [m] (M, 3), bottom layer first, clear of floor, shell and `impeller` (the
+    scene's, model.geometry.impeller_for) at angle 0."""
+    p, s = config.particles, config.shell
     d = p.diameter_max_m
     a = p.fill_spacing * d
     r_fit = s.radius_m - 0.5 * a
@@ -41,7 +42,6 @@ def lattice_sites(config: Config) -> np.ndarray:
     gx, gy = np.meshgrid(g, g, indexing="xy")
     layer = np.stack([gx.ravel(), gy.ravel()], axis=1)
     layer = layer[np.hypot(layer[:, 0], layer[:, 1]) <= r_fit]
-    impeller = impeller_for(config) if imp.type in ("blade", "mesh") else None
     blade = impeller if isinstance(impeller, Blade) else None
     if blade is not None:
         layer = layer[~blade.footprint(layer, 0.5 * a)]
@@ -57,13 +57,13 @@ def lattice_sites(config: Config) -> np.ndarray:
     return sites
 
 
-def fill_shell(config: Config, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Positions [m] (N, 3) and radii [m] (N,) of a loose, non-overlapping fill; refused (ConfigError)
+def fill_shell(config: Config, rng: np.random.Generator, impeller) -> tuple[np.ndarray, np.ndarray]:
+    """Positions [m] (N, 3) and radii [m] (N,) of a loose, non-overlapping fill clear of `impeller`; refused (ConfigError)
     before anything is allocated when the machine lacks the memory (mixerlab.model.budget)."""
     p = config.particles
     n = particle_count(config)
     check_memory(config, n)
-    sites = lattice_sites(config)
+    sites = lattice_sites(config, impeller)
     if n > len(sites):
         key, value = ("particles.count", p.count) if p.count > 0 else ("particles.bed_depth_m", p.bed_depth_m)
         raise ConfigError(

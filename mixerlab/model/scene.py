@@ -117,10 +117,10 @@ class Scene:
         from mixerlab.model.fill import fill_shell
 
         rng = rng or np.random.default_rng(config.seed)
-        x, radius = fill_shell(config, rng)
+        impeller = impeller_for(config)  # a mesh is loaded and checked once, for the fill and the scene
+        x, radius = fill_shell(config, rng, impeller)
         imp = config.impeller
         shell = Shell(config.shell.radius_m, config.shell.height_m, config.shell.lid)
-        impeller = impeller_for(config)
         num = config.numerics
         return cls.from_arrays(
             x, radii=radius, densities=config.particles.density_kg_m3, floor=True, shell=shell,
