@@ -179,3 +179,16 @@ def test_start_overlapping_a_wall_is_refused():
         Simulator(Scene.from_arrays(x, radii=R, shell=Shell(0.015, 0.03), impeller=blade))
     with pytest.raises(ConfigError, match=r"particle 0 overlaps the floor by 20\.0 %"):
         Simulator(Scene.from_arrays([[0, 0, 0.6 * R]], radii=R))
+
+
+def test_reading_diagnostics_keeps_the_overlap_window_and_take_starts_a_new_one():
+    """diagnostics() reports the largest overlap since the last take_max_overlap() without resetting
+    it; take_max_overlap() returns it and starts a new window."""
+    scene = Scene.from_arrays([[0, 0, 0.001], [0.00151, 0, 0.001]], velocities=[[0.05, 0, 0], [-0.05, 0, 0]],
+                              radii=0.00075, gravity=(0, 0, 0), floor=False, domain_lo=(-0.01, -0.01, -0.01),
+                              domain_hi=(0.01, 0.01, 0.01))
+    sim = Simulator(scene, precision="float64")
+    sim.step(80)  # one head-on impact, over by now: the overlap peaks near v sqrt(m_eff / k) = 0.3 % of d
+    first = sim.diagnostics()["max_overlap"]
+    assert 0.001 < first < 0.01 and sim.diagnostics()["max_overlap"] == first
+    assert sim.take_max_overlap() == first and sim.diagnostics()["max_overlap"] == 0.0

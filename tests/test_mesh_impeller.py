@@ -169,3 +169,18 @@ def test_the_sweep_finds_no_difference_between_the_mesh_and_the_analytic_blade(t
     assert mixed["diff_ci95_low"] <= 0 <= mixed["diff_ci95_high"] and not mixed["counts"]
     torque_mesh, torque_blade = points[("mesh", "mean_torque_run_Nm")], points[("blade", "mean_torque_run_Nm")]
     assert torque_blade["mean"] > 0 and torque_mesh["mean"] == pytest.approx(torque_blade["mean"], rel=0.25)
+
+
+def test_another_mesh_file_at_the_same_path_is_another_run_and_another_bed(tmp_path, monkeypatch):
+    """The run and bed-cache fingerprints follow the mesh file's content, not only its path."""
+    from mixerlab.io.bedcache import bed_fingerprint
+    from mixerlab.io.provenance import run_fingerprint
+
+    stl = tmp_path / "m.stl"
+    blade_mesh(2, 0.03, 0.01, 0.004, 0.0).export(stl)
+    config = Config.from_toml(ROOT / "presets" / "fast-pitched-quadrants.toml", [f"impeller.mesh_path={stl}",
+                                                                                   "impeller.mesh_scale=1.0"])
+    before = run_fingerprint(config), bed_fingerprint(config)
+    blade_mesh(2, 0.03, 0.012, 0.004, 0.0).export(stl)  # a taller blade, same path
+    after = run_fingerprint(config), bed_fingerprint(config)
+    assert before[0] != after[0] and before[1] != after[1]
