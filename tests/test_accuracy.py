@@ -9,7 +9,7 @@ import math
 import pytest
 
 import mixerlab.studies.sweep
-from mixerlab.studies.accuracy import FACTORS, IMPELLERS, MIXED, cell, overall, verdict
+from mixerlab.studies.accuracy import FACTORS, IMPELLERS, MIXED, cell, half_width, overall, verdict
 from mixerlab.cli import main
 
 # the energy guard never trips in these runs and a guard does not change a trajectory: the same runs twice
@@ -67,6 +67,20 @@ def test_report_table_and_plot_come_from_the_sweeps_points(study):
     assert cell(clamped["final_percent_mixed.annuli"]) in row  # the number printed is the sweep's
     assert cell(clamped["settled_bed_depth_m"], 1e3, "{:.2f}") in report
     assert "| factor | setting |" in stdout and "wrote" in stdout
+
+
+def test_the_resolution_table_pools_the_seed_spread_of_every_point(study):
+    """The pooled sd is sqrt(sum (n-1) sd^2 / sum (n-1)) over both factors' points; the half-width is
+    Welch's with equal n and sd: t(0.975, 2n - 2) sd sqrt(2/n) (t(0.975, 8) = 2.306 for 5 seeds)."""
+    root, _, _ = study
+    report = (root / "report" / "accuracy.md").read_text()
+    rows = [r for factor in ("damping-n", "null") for r in _points(root, factor, "blade")
+            if r["measure"] == "final_percent_mixed.quadrants"]
+    assert len(rows) == 4 and all(r["n"] == 2 for r in rows)
+    sd = math.sqrt(sum(r["sd"] ** 2 for r in rows) / 4)
+    assert f"| blade quadrants | {sd:.2f} | 4, 2 | {half_width(sd, 2):.2f} |" in report
+    assert half_width(1.0, 5) == pytest.approx(2.306004 * math.sqrt(0.4), rel=1e-6)
+    assert half_width(1.0, 2) == pytest.approx(4.302653 * 1.0, rel=1e-6)
 
 
 def test_a_setting_that_changes_nothing_is_never_outside(study):

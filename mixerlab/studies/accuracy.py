@@ -29,9 +29,11 @@ import datetime
 import importlib.metadata
 import os
 import platform
+import math
 import shlex
 from pathlib import Path
 
+from mixerlab.analysis.stats import LEVEL, t_quantile
 from mixerlab.settings.errors import UsageError
 from mixerlab.settings.presets import resolve_preset
 from mixerlab.settings.presets import SWEEP_DIR
@@ -42,6 +44,7 @@ FACTORS = ("dt", "kn", "precision", "size", "skin", "damping-t", "damping-n")
 IMPELLERS = ("blade", "disc")
 MIXED = tuple((impeller, colouring) for impeller in IMPELLERS for colouring in ("quadrants", "annuli"))
 WITHIN = 2.0  # points of % mixed
+RESOLVE = 1.0  # points: a Welch half-width that shows a setting 1 point off its reference within WITHIN
 # (heading, measure, impeller, scale, format) of the table of the other measures
 OTHER = (("bed depth [mm]", "settled_bed_depth_m", "disc", 1e3, "{:.2f}"),
          ("solids fraction", "settled_solids_fraction", "disc", 1.0, "{:.4f}"),
@@ -200,6 +203,29 @@ def other_table(p: Points) -> str:
     return "\n".join(out)
 
 
+def half_width(sd: float, n: int) -> float:
+    """The 95 % Welch half-width of a difference of two n-seed means of spread sd (equal sd and n)."""
+    return t_quantile(0.5 + LEVEL / 2, 2 * n - 2) * sd * math.sqrt(2.0 / n)
+
+
+def resolution_table(p: Points) -> str:
+    """What the seeds can resolve: for each % mixed measure, the seed sd pooled over every point of every
+    factor, the seeds a point, the Welch half-width that gives, and the seeds a point for RESOLVE."""
+    out = [f"| measure | pooled sd over seeds [points] | points, seeds a point | 95 % half-width of a difference "
+           f"[points] | seeds a point for a half-width of {RESOLVE:g} |", "|---|---|---|---|---|"]
+    for impeller, colouring in MIXED:
+        rows = [row for (_, imp, _, measure), row in p.rows.items()
+                if imp == impeller and measure == _mixed(colouring) and row["n"] >= 2]
+        if not rows:
+            continue
+        dof = sum(row["n"] - 1 for row in rows)
+        sd = math.sqrt(sum((row["n"] - 1) * row["sd"] ** 2 for row in rows) / dof)
+        n = min(row["n"] for row in rows)
+        needed = next((m for m in range(2, 10_000) if half_width(sd, m) <= RESOLVE), None)
+        out.append(f"| {impeller} {colouring} | {sd:.2f} | {len(rows)}, {n} | {half_width(sd, n):.2f} | {needed} |")
+    return "\n".join(out)
+
+
 def _magnitude(row: dict) -> tuple[float, float, float] | None:
     """|diff| and the interval of |diff| that the Welch interval of diff gives (from 0 when it straddles 0)."""
     d, low, high = row.get("diff"), row.get("diff_ci95_low"), row.get("diff_ci95_high")
@@ -330,7 +356,11 @@ def command(args: argparse.Namespace) -> int:
         table, "", "## The other measures", "",
         "The settled bed (disc runs), the disc's core omega and the speed: the reference's mean and the others' "
         "difference from it, each with its 95 % interval.", "",
-        other_table(p), "", "![wall time against |% mixed - reference|](pareto.png)", "",
+        other_table(p), "", "## What the seeds can resolve", "",
+        "The seed-to-seed sd of % mixed, pooled over every point, and the 95 % "
+        "Welch half-width of a difference that it gives at these seeds a point: a setting can be shown within "
+        f"{WITHIN:g} points only when its difference plus that half-width is under {WITHIN:g}.", "",
+        resolution_table(p), "", "![wall time against |% mixed - reference|](pareto.png)", "",
         "Every measure of every point (n, mean, sd, t interval, Welch difference): `points.csv`, `points.json`.", ""]
     (out / "accuracy.md").write_text("\n".join(text))
     print(table)
