@@ -9,7 +9,8 @@ import math
 import pytest
 
 import mixerlab.studies.sweep
-from mixerlab.studies.accuracy import FACTORS, IMPELLERS, MIXED, cell, half_width, overall, verdict
+from mixerlab.analysis.stats import welch_difference, welch_half_width
+from mixerlab.studies.accuracy import FACTORS, IMPELLERS, MIXED, cell, overall, verdict
 from mixerlab.cli import main
 
 # the energy guard never trips in these runs and a guard does not change a trajectory: the same runs twice
@@ -78,9 +79,11 @@ def test_the_resolution_table_pools_the_seed_spread_of_every_point(study):
             if r["measure"] == "final_percent_mixed.quadrants"]
     assert len(rows) == 4 and all(r["n"] == 2 for r in rows)
     sd = math.sqrt(sum(r["sd"] ** 2 for r in rows) / 4)
-    assert f"| blade quadrants | {sd:.2f} | 4, 2 | {half_width(sd, 2):.2f} |" in report
-    assert half_width(1.0, 5) == pytest.approx(2.306004 * math.sqrt(0.4), rel=1e-6)
-    assert half_width(1.0, 2) == pytest.approx(4.302653 * 1.0, rel=1e-6)
+    assert f"| blade quadrants | {sd:.2f} | 4, 2 | {welch_half_width(sd, 2):.2f} |" in report
+    assert welch_half_width(1.0, 5) == pytest.approx(2.306004 * math.sqrt(0.4), rel=1e-6)
+    assert welch_half_width(1.0, 2) == pytest.approx(4.302653 * 1.0, rel=1e-6)
+    d = welch_difference([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])  # sd 1 on both sides: the same half-width
+    assert d.high - d.diff == pytest.approx(welch_half_width(1.0, 3), rel=1e-12)
 
 
 def test_a_setting_that_changes_nothing_is_never_outside(study):

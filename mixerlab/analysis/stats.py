@@ -116,3 +116,9 @@ def welch_difference(a: list[float], b: list[float], level: float = LEVEL) -> Di
     df = (va + vb) ** 2 / (va * va / (na - 1) + vb * vb / (nb - 1))
     half = t_quantile(0.5 + 0.5 * level, df) * math.sqrt(va + vb)
     return Difference(ma - mb, ma - mb - half, ma - mb + half, df)
+
+
+def welch_half_width(sd: float, n: int, level: float = LEVEL) -> float:
+    """Half-width of welch_difference's interval for two samples of n values with the same sd (the
+    Welch-Satterthwaite df is then 2n - 2)."""
+    return t_quantile(0.5 + 0.5 * level, 2 * n - 2) * sd * math.sqrt(2.0 / n)

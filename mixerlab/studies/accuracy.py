@@ -27,13 +27,13 @@ import argparse
 import dataclasses
 import datetime
 import importlib.metadata
+import math
 import os
 import platform
-import math
 import shlex
 from pathlib import Path
 
-from mixerlab.analysis.stats import LEVEL, t_quantile
+from mixerlab.analysis.stats import welch_half_width
 from mixerlab.settings.errors import UsageError
 from mixerlab.settings.presets import resolve_preset
 from mixerlab.settings.presets import SWEEP_DIR
@@ -203,11 +203,6 @@ def other_table(p: Points) -> str:
     return "\n".join(out)
 
 
-def half_width(sd: float, n: int) -> float:
-    """The 95 % Welch half-width of a difference of two n-seed means of spread sd (equal sd and n)."""
-    return t_quantile(0.5 + LEVEL / 2, 2 * n - 2) * sd * math.sqrt(2.0 / n)
-
-
 def resolution_table(p: Points) -> str:
     """What the seeds can resolve: for each % mixed measure, the seed sd pooled over every point of every
     factor, the seeds a point, the Welch half-width that gives, and the seeds a point for RESOLVE."""
@@ -221,8 +216,8 @@ def resolution_table(p: Points) -> str:
         dof = sum(row["n"] - 1 for row in rows)
         sd = math.sqrt(sum((row["n"] - 1) * row["sd"] ** 2 for row in rows) / dof)
         n = min(row["n"] for row in rows)
-        needed = next((m for m in range(2, 10_000) if half_width(sd, m) <= RESOLVE), None)
-        out.append(f"| {impeller} {colouring} | {sd:.2f} | {len(rows)}, {n} | {half_width(sd, n):.2f} | {needed} |")
+        needed = next((m for m in range(2, 10_000) if welch_half_width(sd, m) <= RESOLVE), None)
+        out.append(f"| {impeller} {colouring} | {sd:.2f} | {len(rows)}, {n} | {welch_half_width(sd, n):.2f} | {needed} |")
     return "\n".join(out)
 
 
