@@ -271,7 +271,7 @@ class LabServer:
                 self.rebuild_btn.disabled = busy
                 self.rebuild_btn.label = "Rebuilding…" if busy else "Rebuild"
                 self._phase = st["phase"]
-        self.last_drawn = snap
+            self.last_drawn = snap  # under the lock with drawn_angle: a reader holding it sees one snapshot's pair
         self.drawn += 1
         self.draw_times.append(time.perf_counter() - start)
         del self.draw_times[:-100]

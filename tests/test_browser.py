@@ -108,9 +108,10 @@ def test_rpm_slider_and_impeller_dropdown_drive_the_simulation(lab, page):
     assert type(ctrl.sim.scene.impeller).__name__ == "Disc"
 
     # the drawn impeller turns at the new rate: angle sent to the page against simulated time
-    def sample():
-        snap = server.last_drawn
-        return snap.frame.t, server.drawn_angle, snap.status
+    def sample():  # under the server's lock: the angle and the time come from the same drawn snapshot
+        with server._lock:
+            snap = server.last_drawn
+            return snap.frame.t, server.drawn_angle, snap.status
 
     deadline = time.monotonic() + 30  # the page draws the switched scene a little after the controller has it
     while not (server.last_drawn.status["impeller"] == "disc" and server.last_drawn.status["rpm"] == rpm):
