@@ -145,7 +145,7 @@ def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0,
     fig.colorbar(dots, ax=axes.ravel().tolist(), label="height at the recolour [mm]", shrink=0.8)
     title = f"{a.impeller}: the first quadrant, from above and from the side"
     if not a.complete:
-        title += f" (INCOMPLETE RUN: stopped at {a.revolutions[-1]:.1f} rev)"
+        title += f"\n(INCOMPLETE RUN: stopped at {a.revolutions[-1]:.1f} rev)"  # its own line: fits two panels
     fig.suptitle(title, color="k" if a.complete else "#d62728", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
