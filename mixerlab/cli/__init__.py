@@ -1,4 +1,4 @@
-"""The `mixerlab` command line: one module per subcommand (run, analyze, reproduce, serve, sweep, bench).
+"""The `mixerlab` command line: one module per subcommand (run, status, analyze, reproduce, serve, sweep, bench).
 
 Exit codes: 0 done; 1 the simulation failed (the diagnosis is printed), or a file of the run could
 not be written (disk full, file-size limit: one line naming the file and the error, and what was
@@ -13,13 +13,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mixerlab.cli import analyze, bench, reproduce, run, serve, sweep
+from mixerlab.cli import analyze, bench, reproduce, run, serve, status, sweep
 from mixerlab.engine.errors import SimulationError
 from mixerlab.io.lock import RunFileLocked
 from mixerlab.runner.errors import WriteError
 from mixerlab.settings.errors import ConfigError, UsageError
 
-SUBCOMMANDS = {"run": run.COMMAND, "analyze": analyze.COMMAND, "reproduce": reproduce.COMMAND, "serve": serve.COMMAND,
+SUBCOMMANDS = {"run": run.COMMAND, "status": status.COMMAND, "analyze": analyze.COMMAND, "reproduce": reproduce.COMMAND, "serve": serve.COMMAND,
                "sweep": sweep.COMMAND, "bench": bench.COMMAND}
 
 

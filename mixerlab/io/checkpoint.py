@@ -60,8 +60,9 @@ def temporaries(path: str | os.PathLike) -> list[Path]:
     return sorted(p for p in path.parent.iterdir() if pattern.fullmatch(p.name))
 
 
-def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
-    """Read (arrays, meta) written by save_checkpoint; ValueError if path is not a MixerLab checkpoint."""
+def load_checkpoint(path: str | os.PathLike, arrays: bool = True) -> tuple[dict[str, np.ndarray], dict]:
+    """Read (arrays, meta) written by save_checkpoint ({} for arrays when arrays is False: only the
+    meta is read); ValueError if path is not a MixerLab checkpoint."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
@@ -73,8 +74,8 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dic
         if f.attrs["mixerlab_format_version"] > FORMAT_VERSION:
             raise ValueError(f"{path} has checkpoint format version {f.attrs['mixerlab_format_version']}, "
                              f"newer than this MixerLab's {FORMAT_VERSION}")
-        arrays = {name: ds[...] for name, ds in f["arrays"].items()}
-        return arrays, json.loads(f.attrs["meta_json"])
+        data = {name: ds[...] for name, ds in f["arrays"].items()} if arrays else {}
+        return data, json.loads(f.attrs["meta_json"])
 
 
 def _fsync(path: str | os.PathLike) -> None:

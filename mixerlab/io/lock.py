@@ -54,6 +54,22 @@ class RunLock:
             os.close(fd)  # its last owner removed it after we opened it
 
 
+def lock_owner(run: str | os.PathLike) -> str | None:
+    """Who is writing the run file now ("process PID[ on HOST]"), or None when no live process holds
+    its lock. It probes with a shared lock held for an instant and never creates the lock file."""
+    try:
+        fd = os.open(RunLock(run).path, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _owner(os.read(fd, 256).decode(errors="replace").split())
+    finally:
+        os.close(fd)  # and with it the probe's lock
+    return None
+
+
 def _owner(words: list[str]) -> str:
     if not words:
         return "another process"

@@ -15,7 +15,9 @@ Layout (N particles, F frames; units in each value dataset's ``unit`` attribute)
   every time-dependent group also has step (F,) int64 and time (F,) float64 [s]: hard links to one
   shared pair, since every element is written at every frame.
   /parameters                   attribute config_json, and the same config as nested groups/attributes
-  / (root attributes)           the provenance keys, provenance_json, mixerlab_format(_version)
+  / (root attributes)           the provenance keys, provenance_json, mixerlab_format(_version), and
+                                stop_json while the run stands stopped by a guard: {"t", "step",
+                                "diagnosis"} (set after the writer closed, removed when it is resumed)
 
 All datasets exist before SWMR starts. A frame counts once every per-frame dataset holds it: readers
 take the minimum length, so a writer killed between two resizes still leaves a readable file.
@@ -52,6 +54,7 @@ _VECTORS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-1"}
 _BUILTIN_OBSERVABLES = {"impeller_angle": "rad", "rpm": "rev min-1"}
 _SCALAR_CHUNK = 1024
 _SIGNATURE = b"\x89HDF\r\n\x1a\n"
+STOP_ATTR = "stop_json"
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +75,7 @@ class Run:
     observables: dict[str, np.ndarray]
     parameters: dict
     provenance: dict
+    stop: dict | None = None  # {"t" [s], "step", "diagnosis"} of a run a stability guard stopped, else None
 
     @property
     def n_particles(self) -> int:
@@ -140,7 +144,8 @@ def read_run(path: str | os.PathLike) -> Run:
                    radius=f[f"{_PARTICLES}/radius"][:], impeller_angle=obs.pop("impeller_angle"),
                    rpm=obs.pop("rpm"), observables=obs,
                    parameters=json.loads(f["parameters"].attrs["config_json"]),
-                   provenance=json.loads(f.attrs["provenance_json"]))
+                   provenance=json.loads(f.attrs["provenance_json"]),
+                   stop=json.loads(f.attrs[STOP_ATTR]) if STOP_ATTR in f.attrs else None)
 
 
 def open_run_h5(path: str | os.PathLike) -> h5py.File:

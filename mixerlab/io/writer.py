@@ -13,7 +13,8 @@ import numpy as np
 from mixerlab.model.frame import Frame
 
 from mixerlab.io.runfile import (_BUILTIN_OBSERVABLES, _PARTICLES, _SCALAR_CHUNK, _STEP, _TIME, _VECTORS,
-                                 FORMAT, FORMAT_VERSION, _check_format, _closed_superblock, _series, count_frames)
+                                 FORMAT, FORMAT_VERSION, STOP_ATTR, _check_format, _closed_superblock, _series,
+                                 count_frames)
 
 
 class RunWriter:
@@ -106,6 +107,12 @@ class RunWriter:
             raise
         self.n_frames = i + 1
 
+    def last(self, name: str) -> float:
+        """The last frame's value of observable name [its unit]; NaN without frames or without that series."""
+        if self.n_frames == 0 or name not in self._observables:
+            return float("nan")
+        return float(self._observables[name][self.n_frames - 1])
+
     def close(self) -> None:
         """Close the file (idempotent). After a failed write it closes as far as HDF5 can, silently:
         the write raised the error already."""
@@ -131,6 +138,8 @@ def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.F
     f = h5py.File(path, "r+", libver="latest", rdcc_nbytes=0)
     try:
         _check_format(f, path)
+        if STOP_ATTR in f.attrs:
+            del f.attrs[STOP_ATTR]  # resumed: no longer stopped
         n = count_frames(f)
         if after_step is not None:
             n = int(np.searchsorted(f[_STEP][:n], after_step, side="right"))
@@ -141,6 +150,13 @@ def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.F
         f.close()
         raise
     return f, n
+
+
+def mark_stopped(path: str | os.PathLike, t: float, step: int, diagnosis: str) -> None:
+    """Record in a closed run file that a stability guard stopped it at time t [s], step, and why
+    (Run.stop); resuming it removes the record."""
+    with h5py.File(path, "r+", libver="latest") as f:
+        f.attrs[STOP_ATTR] = json.dumps({"t": float(t), "step": int(step), "diagnosis": diagnosis})
 
 
 def _create_layout(f: h5py.File, radius: np.ndarray, parameters: dict, provenance: dict,

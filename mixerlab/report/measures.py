@@ -101,6 +101,7 @@ class RunAnalysis:
     settled_bed: tuple[float, float] = (math.nan, math.nan)  # depth [m], solids fraction at the end of settling
     cell_diameters: float = 3.5       # the CoV grid's cell size in mean particle diameters
     load: ImpellerLoad | None = None  # None when the run file has no impeller torque
+    guard_stop: dict | None = None    # {"t" [s], "step", "diagnosis"} when a stability guard stopped the run
 
     @property
     def complete(self) -> bool:
@@ -109,11 +110,12 @@ class RunAnalysis:
 
     @property
     def status(self) -> str:
-        """'complete', or 'INCOMPLETE (...)' with where the run stopped."""
+        """'complete', or 'INCOMPLETE (...)' with where the run stopped (and the guard's diagnosis)."""
         if self.complete:
             return "complete"
+        why = f" by a stability guard: {self.guard_stop['diagnosis']}" if self.guard_stop else ""
         return (f"INCOMPLETE: the run stopped at t = {self.end_s:.3f} s of {self.protocol_end_s:.3f} s, "
-                f"{self.revolutions[-1]:.1f} revolutions after the recolour")
+                f"{self.revolutions[-1]:.1f} revolutions after the recolour{why}")
 
     def revolutions_at(self, revolutions: float = TABLE_1_REVOLUTIONS) -> float:
         """The revolutions after recolour of the frame that index_at picks (fewer when the run is shorter)."""
@@ -207,6 +209,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.settled_bed = _settled_bed(run)
     analysis.cell_diameters = cell_diameters
     analysis.load = _impeller_load(run, start)
+    analysis.guard_stop = run.stop
     return analysis
 
 

@@ -123,7 +123,9 @@ steps through the stages below; a frame's `stage` observable is the index in
   observables {', '.join(f'`{name}`' for name in OBSERVABLES)}
   (energy [J], overlap over contact diameter, touching pairs, stage index, [m], fraction, and the
   impeller's torque about +z [N m] and power [W] as means since the previous frame: the torque the
-  motor supplies against the particles, positive when they resist an impeller turning at +rpm).
+  motor supplies against the particles, positive when they resist an impeller turning at +rpm),
+  and `wall_s`, the wall-clock seconds of stepping that led to the frame (summed over resumes;
+  `mixerlab status` takes its steps/s from it).
 - **Bed depth**: the height at which the solids fraction of horizontal slabs (a quarter diameter
   thick, over the whole cross-section, smoothed over one diameter) falls to half its bulk value;
   **solids fraction**: the mean of that profile from one diameter above the floor to two below

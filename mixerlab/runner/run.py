@@ -28,13 +28,14 @@ from tqdm import tqdm
 
 from mixerlab.engine.errors import SimulationError
 from mixerlab.engine.simulator import Simulator
-from mixerlab.io import (RunLock, RunWriter, load_checkpoint, rebuild_run, run_provenance, save_checkpoint,
-                         temporaries, write_xdmf)
+from mixerlab.io import (RunLock, RunWriter, load_checkpoint, mark_stopped, rebuild_run, run_provenance,
+                         save_checkpoint, temporaries, write_xdmf)
 from mixerlab.model.budget import check_disk, check_memory
 from mixerlab.model.fill import particle_count
 from mixerlab.protocol import OBSERVABLES, STAGES, Protocol, duration_s
 from mixerlab.io import bedcache
 from mixerlab.runner.errors import WriteError, writing
+from mixerlab.runner.status import WALL
 from mixerlab.io.provenance import provenance, run_fingerprint
 from mixerlab.settings.config import Config
 from mixerlab.settings.errors import UsageError
@@ -133,6 +134,8 @@ class _Run:
         self.quiet = quiet
         self.bar = tqdm(total=protocol.schedule.run_end, initial=self.sim.steps, unit="step", disable=quiet,
                         dynamic_ncols=True, file=sys.stderr)
+        before = writer.last(WALL)  # a resumed run goes on from its last kept frame's wall time
+        self.wall_zero = time.perf_counter() - (before if math.isfinite(before) else 0.0)
 
     def log(self, message: str) -> None:
         if not self.quiet:
@@ -142,8 +145,9 @@ class _Run:
         """Write a frame of the current state (observables measured unless given); return them."""
         frame = self.sim.frame()
         obs = self.protocol.observables(frame) if observables is None else observables
+        wall = {WALL: time.perf_counter() - self.wall_zero} if WALL in self.writer.observables else {}
         with writing(self.paths.run):
-            self.writer.write_frame(frame, obs)
+            self.writer.write_frame(frame, obs | wall)
         if frame.step == self.protocol.schedule.settle_end and frame.step > 0:
             target = self.config.particles.bed_depth_m
             self.log(f"settled bed: depth {1e3 * obs['bed_depth_m']:.2f} mm (target {1e3 * target:.2f} mm), "
@@ -239,7 +243,7 @@ def _create_writer(req: RunRequest, protocol: Protocol, paths: RunPaths,
     prov = provenance(config, ["mixerlab", *req.argv]) | {"bed_cache": cached}
     with writing(paths.run):
         return RunWriter(paths.run, radius=protocol.sim.scene.radius, parameters=config.to_dict(),
-                         provenance=prov, observables=OBSERVABLES, overwrite=req.overwrite)
+                         provenance=prov, observables=(*OBSERVABLES, WALL), overwrite=req.overwrite)
 
 
 def _unreadable(paths: RunPaths, meta: dict, exc: Exception) -> UsageError:
@@ -322,6 +326,9 @@ def _execute(req: RunRequest, config: Config, paths: RunPaths, resume: tuple[dic
                 run.start(bed)
             code = run.go(stop, bed_cache)
     except SimulationError as exc:
+        run.close()
+        with writing(paths.run):
+            mark_stopped(paths.run, sim.t, sim.steps, str(exc))  # `mixerlab status` and `analyze` say why
         kept = f"{paths.run} keeps {writer.n_frames} good frames"
         if paths.checkpoint.exists():
             kept += f" and {paths.checkpoint} the last checkpoint (continue with --resume, e.g. with a wider guard)"

@@ -1,0 +1,134 @@
+"""`mixerlab status`: a run file's standing (complete, running, stopped and resumable, guard stop), its
+rate from the wall_s series the runner records, and the guard stop kept in the run file."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mixerlab.io import RunWriter, load_checkpoint, mark_stopped, read_run
+from mixerlab.report.measures import analyze_run
+
+PRESETS = Path(__file__).resolve().parent.parent / "presets"
+SMOKE = str(PRESETS / "smoke.toml")
+ENV = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false")
+MIXERLAB = [sys.executable, "-m", "mixerlab.cli"]
+
+
+def _mixerlab(*argv) -> subprocess.CompletedProcess:
+    return subprocess.run([*MIXERLAB, *map(str, argv)], env=ENV, capture_output=True, text=True, timeout=300)
+
+
+def _status(*paths: Path) -> list[dict]:
+    done = _mixerlab("status", *paths, "--json")
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def _frames(path: Path) -> int:
+    try:
+        return read_run(path).n_frames
+    except (OSError, ValueError, KeyError):  # not created yet
+        return 0
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> tuple[Path, float]:
+    """The smoke preset run to its end, and the wall time [s] its process took."""
+    out = tmp_path_factory.mktemp("finished") / "smoke.h5"
+    start = time.monotonic()
+    done = _mixerlab("run", SMOKE, "--out", out, "--quiet", "--no-bed-cache")
+    assert done.returncode == 0, done.stderr
+    return out, time.monotonic() - start
+
+
+def test_a_finished_run_is_complete_and_its_rate_comes_from_its_wall_times(finished):
+    out, process_s = finished
+    run = read_run(out)
+    wall = run.observables["wall_s"]
+    assert np.isfinite(wall).all() and (np.diff(wall) >= 0).all()
+    assert 0 < wall[-1] < process_s  # the stepping is part of the process's life
+    (row,) = _status(out)
+    assert (row["state"], row["stage"], row["percent_done"], row["remaining_s"]) == ("complete", "run", 100.0, 0.0)
+    assert row["steps"] == row["end_steps"] == run.steps[-1] and row["particles"] == run.n_particles
+    last = slice(-20, None)
+    assert row["steps_per_s"] == pytest.approx(np.ptp(run.steps[last]) / np.ptp(wall[last]), rel=1e-12)
+    assert row["particle_steps_per_s"] == pytest.approx(row["steps_per_s"] * run.n_particles, rel=1e-12)
+    table = _mixerlab("status", out)
+    assert table.returncode == 0 and f"| {out} | complete | run | 0.230 of 0.230 | 100.0 % |" in table.stdout
+
+
+def test_running_then_stopped_and_resumed_with_its_wall_time_carried_on(finished, tmp_path):
+    """While it runs it is 'running' (by its PID); after SIGINT 'stopped' at its checkpoint, with the
+    rest of the protocol's steps at its rate still to go; resumed, its wall time goes on from there."""
+    out = tmp_path / "smoke.h5"
+    proc = subprocess.Popen([*MIXERLAB, "run", SMOKE, "--out", str(out), "--quiet", "--no-bed-cache"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while _frames(out) < 6:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    (running,) = _status(out)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    assert running["state"] == "running" and running["detail"] == f"written by process {proc.pid}"
+
+    (stopped,) = _status(out)
+    meta = load_checkpoint(out.with_suffix(".ckpt.h5"))[1]
+    assert stopped["state"] == "stopped" and f"t = {meta['state']['t']:.3f} s" in stopped["detail"]
+    assert 0 < stopped["percent_done"] < 100 and stopped["end_steps"] == read_run(finished[0]).steps[-1]
+    assert stopped["remaining_s"] == pytest.approx((stopped["end_steps"] - stopped["steps"]) / stopped["steps_per_s"])
+
+    kept = read_run(out)
+    assert _mixerlab("run", SMOKE, "--out", out, "--resume", "--quiet", "--no-bed-cache").returncode == 0
+    resumed = read_run(out)
+    wall, n = resumed.observables["wall_s"], kept.n_frames  # SIGINT checkpoints at once: after the last frame
+    np.testing.assert_array_equal(wall[:n], kept.observables["wall_s"])  # the frames up to it are kept
+    assert (np.diff(wall) >= 0).all() and resumed.n_frames > n  # the resumed ones go on from its wall time
+    assert _status(out)[0]["state"] == "complete"
+
+    out.with_suffix(".ckpt.h5").unlink()  # a file cut short with no checkpoint: start again
+    (orphan,) = _status(_truncated_copy(out, tmp_path / "cut.h5", frames=5))
+    assert orphan["state"] == "stopped, no checkpoint" and math.isfinite(orphan["steps_per_s"])
+
+
+def _truncated_copy(src: Path, dst: Path, frames: int) -> Path:
+    """A copy of src with only its first frames (as a run killed early leaves it)."""
+    run = read_run(src)
+    with RunWriter(dst, radius=run.radius, parameters=run.parameters, provenance={},
+                   observables=list(run.observables)) as w:
+        for k in range(frames):
+            w.write_frame(run.frame(k), {name: series[k] for name, series in run.observables.items()})
+    return dst
+
+
+def test_a_guard_stop_is_kept_in_the_run_file_with_its_diagnosis(tmp_path):
+    """status and analyze say a guard stopped the run, and why; a resume takes the record away."""
+    out = tmp_path / "rpm1000.h5"
+    done = _mixerlab("run", PRESETS / "hard" / "rpm-1000.toml", "--out", out, "--quiet", "--no-bed-cache")
+    assert done.returncode == 1 and "overlap guard:" in done.stderr
+    run = read_run(out)
+    assert run.stop["diagnosis"] in done.stderr and "overlap guard:" in run.stop["diagnosis"]
+    assert run.stop["step"] >= run.steps[-1] and run.stop["t"] >= run.times[-1]  # at or after its last good frame
+    (row,) = _status(out)
+    assert row["state"] == "guard stop" and run.stop["diagnosis"] in row["detail"]
+    assert "by a stability guard: overlap guard:" in analyze_run(out).status
+
+    with RunWriter.append_to(out):  # what --resume does first (with a wider guard, say)
+        pass
+    assert read_run(out).stop is None
+
+
+def test_mark_stopped_on_a_closed_file_and_bad_input(tmp_path, finished):
+    copy = _truncated_copy(finished[0], tmp_path / "copy.h5", frames=3)
+    mark_stopped(copy, 0.01, 500, "overlap guard: a made-up diagnosis")
+    assert read_run(copy).stop == {"t": 0.01, "step": 500, "diagnosis": "overlap guard: a made-up diagnosis"}
+    missing = _mixerlab("status", finished[0], tmp_path / "nope.h5")
+    assert missing.returncode == 2 and missing.stdout == ""
+    assert missing.stderr == f"mixerlab status: run file '{tmp_path / 'nope.h5'}' not found (give the .h5 written by mixerlab run)\n"
