@@ -1,4 +1,5 @@
 """`mixerlab run`: bad input, the smoke protocol into a run file, SIGKILL and SIGINT, resume bit for bit."""
+import json
 import os
 import shutil
 import signal
@@ -212,8 +213,10 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, monkeypatc
     assert _tree(tmp_path) == before
 
 
-@pytest.mark.parametrize("other", [["--set", "seed=2"], [str(PRESETS / "classroom.toml")]])
-def test_resume_file_from_another_preset_is_refused(reference, tmp_path, monkeypatch, capsys, other):
+@pytest.mark.parametrize("other, differ", [(["--set", "seed=2"], "seed = 2 here, 1 there; resume it"),
+                                           ([str(PRESETS / "classroom.toml")], " more; resume it")])
+def test_resume_file_from_another_preset_is_refused(reference, tmp_path, monkeypatch, capsys, other, differ):
+    """Refused in one line that names the settings that differ from the run's (a few, then how many more)."""
     monkeypatch.chdir(tmp_path)
     for path in (reference, reference.with_suffix(".ckpt.h5")):
         shutil.copy(path, tmp_path / path.name)
@@ -221,8 +224,28 @@ def test_resume_file_from_another_preset_is_refused(reference, tmp_path, monkeyp
     preset = other[-1:] if other[0] != "--set" else [SMOKE, *other]
     assert main(["run", *preset, "--out", "run.h5", "--resume", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "resume file from another preset" in err
+    assert err.count("\n") == 1 and "'run.h5' was started with other settings than" in err and differ in err
     assert _tree(tmp_path) == before
+
+
+def test_resume_names_the_keys_a_later_mixerlab_added(reference, tmp_path, monkeypatch, capsys):
+    """A run file whose parameters lack a key this MixerLab has (as one started before that key existed)
+    is refused with that key named as absent there, and with what started it."""
+    from mixerlab.io.provenance import run_fingerprint
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(reference.with_suffix(".ckpt.h5"), tmp_path / "run.ckpt.h5")
+    shutil.copy(reference, tmp_path / "run.h5")
+    with h5py.File(tmp_path / "run.h5", "r+") as f:  # as an older MixerLab wrote it: no mesh_scale, another print
+        params = json.loads(f["parameters"].attrs["config_json"])
+        del params["impeller"]["mesh_scale"]
+        f["parameters"].attrs["config_json"] = json.dumps(params)
+        f.attrs["provenance_json"] = json.dumps(json.loads(f.attrs["provenance_json"]) | {"config_fingerprint": "0" * 20})
+    assert run_fingerprint(Config.from_toml(SMOKE)) != "0" * 20
+    assert main(["run", SMOKE, "--out", "run.h5", "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "impeller.mesh_scale = 1.0 here, absent there; resume it with" in err
+    assert "and the MixerLab that started it (MixerLab 0.1.0" in err
 
 
 def test_guard_stop_exits_1_and_keeps_the_good_frames(tmp_path, capsys):

@@ -61,9 +61,36 @@ def run_fingerprint(config: Config) -> str:
     """
     from mixerlab import __version__
 
-    data = config.to_dict()
-    del data["output"]["path"], data["numerics"]["threads"], data["guards"]
-    return digest({"version": __version__, "config": data, "mesh": mesh_digest(config)})
+    return digest({"version": __version__, "config": _trajectory_settings(config.to_dict()), "mesh": mesh_digest(config)})
+
+
+def _trajectory_settings(data: dict) -> dict:
+    """A resolved config's dict without what the fingerprint leaves out (output.path, threads, guards)."""
+    data = json.loads(json.dumps(data))
+    data.get("output", {}).pop("path", None)
+    data.get("numerics", {}).pop("threads", None)
+    data.pop("guards", None)
+    return data
+
+
+def settings_difference(started: dict, config: Config, most: int = 3) -> str:
+    """In words, where config's fingerprinted settings differ from those a run was started with
+    (its run file's parameters): up to `most` keys, 'KEY = HERE here, THERE there' ('absent' for a
+    key one side lacks, as when a later MixerLab has added it); "" when none differ."""
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for key, value in d.items():
+            out |= flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value}
+        return out
+
+    def word(side: dict, key: str) -> str:
+        return repr(side[key]) if key in side else "absent"
+
+    here, there = flat(_trajectory_settings(config.to_dict())), flat(_trajectory_settings(started))
+    keys = sorted(k for k in here.keys() | there.keys() if here.get(k, KeyError) != there.get(k, KeyError))
+    words = [f"{k} = {word(here, k)} here, {word(there, k)} there" for k in keys[:most]]
+    more = f" and {len(keys) - most} more" if len(keys) > most else ""
+    return "; ".join(words) + more
 
 
 def mesh_digest(config: Config) -> str:

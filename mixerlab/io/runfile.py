@@ -166,6 +166,12 @@ def run_provenance(path: str | os.PathLike) -> dict:
         return json.loads(f.attrs["provenance_json"])
 
 
+def run_parameters(path: str | os.PathLike) -> dict:
+    """The resolved config a run file was started with (as run_provenance, of a file no process writes)."""
+    with _open_stopped(Path(path)) as (f, _):
+        return json.loads(f["parameters"].attrs["config_json"])
+
+
 def count_frames(f: h5py.File) -> int:
     """Number of complete frames: the shortest per-frame dataset."""
     return min(ds.shape[0] for ds in _series(f))

@@ -28,15 +28,15 @@ from tqdm import tqdm
 
 from mixerlab.engine.errors import SimulationError
 from mixerlab.engine.simulator import Simulator
-from mixerlab.io import (RunLock, RunWriter, load_checkpoint, mark_stopped, rebuild_run, run_provenance,
-                         save_checkpoint, temporaries, write_xdmf)
+from mixerlab.io import (RunLock, RunWriter, load_checkpoint, mark_stopped, rebuild_run, run_parameters,
+                         run_provenance, save_checkpoint, temporaries, write_xdmf)
 from mixerlab.model.budget import check_disk, check_memory
 from mixerlab.model.fill import particle_count
 from mixerlab.protocol import OBSERVABLES, STAGES, Protocol, duration_s
 from mixerlab.io import bedcache
 from mixerlab.runner.errors import WriteError, writing
 from mixerlab.runner.status import WALL
-from mixerlab.io.provenance import provenance, run_fingerprint
+from mixerlab.io.provenance import provenance, run_fingerprint, settings_difference
 from mixerlab.settings.config import Config
 from mixerlab.settings.errors import UsageError
 from mixerlab.settings.presets import resolve_preset
@@ -93,11 +93,24 @@ def _resume_point(paths: RunPaths, config: Config) -> tuple[dict, dict]:
     except (OSError, RuntimeError, ValueError, KeyError) as exc:
         raise _unreadable(paths, meta, exc) from None
     want = run_fingerprint(config)
-    for path, got in ((paths.checkpoint, meta.get("fingerprint")), (paths.run, run_print)):
-        if got != want:
-            raise UsageError(f"--resume: '{path}' is a resume file from another preset or settings (fingerprint "
-                             f"{got}, expected {want} for '{config.name}' with these --set values)")
+    if run_print != want:
+        raise _other_settings(paths, config)
+    if meta.get("fingerprint") != want:
+        raise UsageError(f"--resume: the checkpoint '{paths.checkpoint}' belongs to another run than '{paths.run}' "
+                         f"(fingerprint {meta.get('fingerprint')}, the run file's {want}); put back its own "
+                         f"checkpoint, or start the run again with --overwrite")
     return arrays, meta
+
+
+def _other_settings(paths: RunPaths, config: Config) -> UsageError:
+    """The one-line refusal to resume a run that was started with other settings, naming them."""
+    started = run_provenance(paths.run)
+    differ = settings_difference(run_parameters(paths.run), config) or "its mesh file or the MixerLab version"
+    commit = str(started.get("git_hash", "unknown"))
+    by = f"MixerLab {started.get('version', '?')}" + (f", commit {commit[:10]}" if commit != "unknown" else "")
+    return UsageError(f"--resume: '{paths.run}' was started with other settings than '{config.name}' with these "
+                      f"--set values: {differ}; resume it with the settings and the MixerLab that started it "
+                      f"({by}), or start it again with --overwrite")
 
 
 class _StopRequest:
