@@ -129,6 +129,13 @@ def test_mark_stopped_on_a_closed_file_and_bad_input(tmp_path, finished):
     copy = _truncated_copy(finished[0], tmp_path / "copy.h5", frames=3)
     mark_stopped(copy, 0.01, 500, "overlap guard: a made-up diagnosis")
     assert read_run(copy).stop == {"t": 0.01, "step": 500, "diagnosis": "overlap guard: a made-up diagnosis"}
+    assert [row["path"] for row in _status(finished[0].parent)] == [str(finished[0])]  # a folder: its run files
+    (tmp_path / "empty").mkdir()
+    empty = _mixerlab("status", tmp_path / "empty")
+    assert empty.returncode == 2 and empty.stderr.count("\n") == 1 and "has no run files" in empty.stderr
+    checkpoint = _mixerlab("status", finished[0].with_suffix(".ckpt.h5"))  # an HDF5 file, not a run file
+    assert checkpoint.returncode == 2 and checkpoint.stderr.count("\n") == 1
+    assert "cannot be read: " in checkpoint.stderr and "is not a MixerLab run file" in checkpoint.stderr
     missing = _mixerlab("status", finished[0], tmp_path / "nope.h5")
     assert missing.returncode == 2 and missing.stdout == ""
     assert missing.stderr == f"mixerlab status: run file '{tmp_path / 'nope.h5'}' not found (give the .h5 written by mixerlab run)\n"
