@@ -19,8 +19,8 @@ from mixerlab.io.lock import RunFileLocked
 from mixerlab.runner.errors import WriteError
 from mixerlab.settings.errors import ConfigError, UsageError
 
-SUBCOMMANDS = {"run": run.COMMAND, "status": status.COMMAND, "analyze": analyze.COMMAND, "reproduce": reproduce.COMMAND, "serve": serve.COMMAND,
-               "sweep": sweep.COMMAND, "bench": bench.COMMAND}
+SUBCOMMANDS = {"run": run.COMMAND, "status": status.COMMAND, "analyze": analyze.COMMAND,
+               "reproduce": reproduce.COMMAND, "serve": serve.COMMAND, "sweep": sweep.COMMAND, "bench": bench.COMMAND}
 
 
 class _Parser(argparse.ArgumentParser):

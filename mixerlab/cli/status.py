@@ -1,6 +1,6 @@
-"""`mixerlab status RUN.h5|DIR [...] [--json]`: where each run file (a folder: its run files) stands (finished, being written,
-stopped by a guard, or resumable), how far it got, how fast it steps and how long it still needs.
-Reads files that are being written (SWMR); imports no Taichi."""
+"""`mixerlab status RUN.h5|DIR [...] [--json]`: where each run file (of a folder: each of its run files)
+stands (finished, being written, stopped by a guard, or resumable), how far it got, how fast it steps
+and how long it still needs. Reads files that are being written (SWMR); imports no Taichi."""
 from __future__ import annotations
 
 import argparse

@@ -61,7 +61,8 @@ def run_fingerprint(config: Config) -> str:
     """
     from mixerlab import __version__
 
-    return digest({"version": __version__, "config": _trajectory_settings(config.to_dict()), "mesh": mesh_digest(config)})
+    settings = _trajectory_settings(config.to_dict())
+    return digest({"version": __version__, "config": settings, "mesh": mesh_digest(config)})
 
 
 def _trajectory_settings(data: dict) -> dict:
