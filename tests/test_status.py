@@ -1,5 +1,6 @@
 """`mixerlab status`: a run file's standing (complete, running, stopped and resumable, guard stop), its
-rate from the wall_s series the runner records, and the guard stop kept in the run file."""
+rate from the wall_s series the runner records, the guard stop kept in the run file, and the largest
+overlap a report names."""
 import json
 import math
 import os
@@ -14,6 +15,7 @@ import pytest
 
 from mixerlab.io import RunWriter, load_checkpoint, mark_stopped, read_run
 from mixerlab.report.measures import analyze_run
+from mixerlab.report.reproduction import analyze
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 SMOKE = str(PRESETS / "smoke.toml")
@@ -60,6 +62,13 @@ def test_a_finished_run_is_complete_and_its_rate_comes_from_its_wall_times(finis
     last = slice(-20, None)
     assert row["steps_per_s"] == pytest.approx(np.ptp(run.steps[last]) / np.ptp(wall[last]), rel=1e-12)
     assert row["particle_steps_per_s"] == pytest.approx(row["steps_per_s"] * run.n_particles, rel=1e-12)
+    summary = analyze(out, out.parent / "report")  # the report names the run's largest overlap and when
+    k = int(np.argmax(run.observables["max_overlap"]))
+    peak = (summary["max_overlap_fraction"], summary["max_overlap_t_s"])
+    assert peak == (run.observables["max_overlap"][k], run.times[k])
+    assert 0 < summary["max_overlap_fraction"] < 0.1  # the smoke preset's guard would have stopped it at 10 %
+    assert (f"largest overlap of the run: {100 * summary['max_overlap_fraction']:.1f} % of a contact diameter"
+            in (out.parent / "report" / "report.md").read_text())
     table = _mixerlab("status", out)
     assert table.returncode == 0 and f"| {out} | complete | run | 0.230 of 0.230 | 100.0 % |" in table.stdout
 
@@ -138,4 +147,5 @@ def test_mark_stopped_on_a_closed_file_and_bad_input(tmp_path, finished):
     assert "cannot be read: " in checkpoint.stderr and "is not a MixerLab run file" in checkpoint.stderr
     missing = _mixerlab("status", finished[0], tmp_path / "nope.h5")
     assert missing.returncode == 2 and missing.stdout == ""
-    assert missing.stderr == f"mixerlab status: run file '{tmp_path / 'nope.h5'}' not found (give the .h5 written by mixerlab run)\n"
+    nope = tmp_path / "nope.h5"
+    assert missing.stderr == f"mixerlab status: run file '{nope}' not found (give the .h5 written by mixerlab run)\n"

@@ -102,6 +102,7 @@ class RunAnalysis:
     cell_diameters: float = 3.5       # the CoV grid's cell size in mean particle diameters
     load: ImpellerLoad | None = None  # None when the run file has no impeller torque
     guard_stop: dict | None = None    # {"t" [s], "step", "diagnosis"} when a stability guard stopped the run
+    peak_overlap: tuple[float, float] = (math.nan, math.nan)  # largest overlap / contact diameter, its time [s]
 
     @property
     def complete(self) -> bool:
@@ -156,6 +157,7 @@ class RunAnalysis:
                                         for c, s in self.series.items()},
             "oscillation": {k: {"hz": f, "amplitude": a, "impeller_multiple": as_impeller_multiple(f, self.rpm)}
                             for k, (f, a) in self.oscillation.items()},
+            "max_overlap_fraction": self.peak_overlap[0], "max_overlap_t_s": self.peak_overlap[1],
             "mean_torque_run_Nm": self.load.mean_torque if self.load else math.nan,
             "mean_power_run_W": self.load.mean_power if self.load else math.nan,
             "omega_profile": [[float(r), float(w)] for r, w in zip(self.omega_r, self.omega) if np.isfinite(w)],
@@ -210,7 +212,18 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.cell_diameters = cell_diameters
     analysis.load = _impeller_load(run, start)
     analysis.guard_stop = run.stop
+    analysis.peak_overlap = _peak_overlap(run)
     return analysis
+
+
+def _peak_overlap(run) -> tuple[float, float]:
+    """The largest overlap over contact diameter of the whole run and the time [s] of the frame that
+    reported it (each frame's max_overlap covers the steps since the previous one); NaN without it."""
+    overlap = np.asarray(run.observables.get("max_overlap", []), dtype=float)
+    if not np.isfinite(overlap).any():
+        return math.nan, math.nan
+    k = int(np.nanargmax(overlap))
+    return float(overlap[k]), float(run.times[k])
 
 
 def describe_mixer(parameters: dict, n_particles: int) -> str:

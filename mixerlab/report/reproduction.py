@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 from pathlib import Path
 
 from mixerlab.report.figures import run_figures, table1_figure
@@ -42,6 +43,9 @@ def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
               f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
               f"{s['omega_core_over_impeller']:.2f} of the impeller's {s['impeller_omega_rad_s']:.2f} rad/s; "
               f"Knight's omega_D = {s['knight_omega_rad_s']:.2f} rad/s"]
+    if math.isfinite(s["max_overlap_fraction"]):
+        lines.append(f"- largest overlap of the run: {100 * s['max_overlap_fraction']:.1f} % of a contact diameter "
+                     f"(in the frame interval ending at t = {s['max_overlap_t_s']:.2f} s)")
     if a.load is not None:
         lines.append(f"- impeller over the run stage (after the recolour): mean torque {s['mean_torque_run_Nm']:.3g} N m "
                      f"(what the motor supplies against the bed), mean power {s['mean_power_run_W']:.3g} W")
