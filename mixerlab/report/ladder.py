@@ -75,6 +75,9 @@ def rows(runs: dict[str, dict[str, dict]]) -> list[tuple[str, str, list[str]]]:
         out.append(line(f"mixing constant k [1/rev], {impeller} {colouring}", "-", impeller,
                         lambda s, c=colouring: _fmt(_get(s, "mixing_constant_per_rev", c), ".3g")))
     for impeller in ("blade", "disc"):
+        out.append(line(f"{impeller}: largest overlap of the run [% of a contact diameter]", "-", impeller,
+                        lambda s: _fmt(100 * _get(s, "max_overlap_fraction"), ".1f")))
+    for impeller in ("blade", "disc"):
         out.append(line(f"{impeller}: mean torque [mN m], power [W] in the run stage", "-", impeller,
                         lambda s: f"{_fmt(1e3 * _get(s, 'mean_torque_run_Nm'), '.3g')}, "
                                   f"{_fmt(_get(s, 'mean_power_run_W'), '.3g')}"))
