@@ -89,12 +89,12 @@ def _resume_point(paths: RunPaths, config: Config) -> tuple[dict, dict]:
         raise UsageError(f"--resume: cannot read the checkpoint '{paths.checkpoint}': {exc}; "
                          f"start the run again with --overwrite") from None
     try:
-        run_print = run_provenance(paths.run).get("config_fingerprint")
+        started = run_provenance(paths.run)
     except (OSError, RuntimeError, ValueError, KeyError) as exc:
         raise _unreadable(paths, meta, exc) from None
     want = run_fingerprint(config)
-    if run_print != want:
-        raise _other_settings(paths, config)
+    if started.get("config_fingerprint") != want:
+        raise _other_settings(paths, config, started)
     if meta.get("fingerprint") != want:
         raise UsageError(f"--resume: the checkpoint '{paths.checkpoint}' belongs to another run than '{paths.run}' "
                          f"(fingerprint {meta.get('fingerprint')}, the run file's {want}); put back its own "
@@ -102,9 +102,8 @@ def _resume_point(paths: RunPaths, config: Config) -> tuple[dict, dict]:
     return arrays, meta
 
 
-def _other_settings(paths: RunPaths, config: Config) -> UsageError:
-    """The one-line refusal to resume a run that was started with other settings, naming them."""
-    started = run_provenance(paths.run)
+def _other_settings(paths: RunPaths, config: Config, started: dict) -> UsageError:
+    """The one-line refusal to resume a run (of provenance `started`) begun with other settings, naming them."""
     differ = settings_difference(run_parameters(paths.run), config) or "its mesh file or the MixerLab version"
     commit = str(started.get("git_hash", "unknown"))
     by = f"MixerLab {started.get('version', '?')}" + (f", commit {commit[:10]}" if commit != "unknown" else "")

@@ -66,7 +66,7 @@ def run_status(path: Path) -> RunStatus:
     schedule = Schedule.from_config(config, t / steps) if steps > 0 else None
     end_steps = schedule.run_end if schedule else 0
     rate = _steps_per_second(run)
-    state, detail = _state(path, run, schedule is not None and steps >= end_steps)
+    state, detail = _state(path, run, reached_end(config, steps, t))
     remaining = 0.0 if state == "complete" else (end_steps - steps) / rate if rate > 0 and end_steps else math.nan
     return RunStatus(path=str(path), name=config.name, state=state, detail=detail, t_s=t,
                      end_s=end_steps * schedule.dt if schedule else math.nan, steps=steps, end_steps=end_steps,
