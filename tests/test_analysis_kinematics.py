@@ -6,6 +6,7 @@ from mixerlab.analysis import (
     angular_velocity_profile,
     centroid_radius_in_diameters,
     centroids,
+    core_layer_profile,
     knight_omega,
     rad_s_to_rpm,
     rpm_to_rad_s,
@@ -102,3 +103,34 @@ def test_knight_omega_and_rpm_conversions():
     assert knight_omega(0.14) == pytest.approx(knight_omega(0.07) / np.sqrt(2), rel=1e-12)
     assert rpm_to_rad_s(100.0) == pytest.approx(10.471975511965976, rel=1e-12)
     assert rad_s_to_rpm(rpm_to_rad_s(37.0)) == pytest.approx(37.0, rel=1e-12)
+
+
+def test_core_layers_of_a_bed_rolling_on_its_first_layer():
+    """A floor turning at W0 under a rigid bed at W1 < W0: the first layer's centres move at the mean
+    of the two, and rolling without slip spins each sphere about r_hat at (u_floor - u_bed) / d."""
+    rng = np.random.default_rng(3)
+    d, W0, W1 = 0.0015, 10.47, 7.0
+    x = disc_points(20000, rng, r_max=R)
+    x[:, 2] = d * (rng.integers(0, 4, len(x)) + rng.random(len(x)))   # layers 0..3
+    first = x[:, 2] < d
+    v = rigid_rotation(x, W1)
+    v[first] = rigid_rotation(x[first], 0.5 * (W0 + W1))
+    r = np.hypot(x[:, 0], x[:, 1])
+    w = np.zeros_like(x)
+    spin = (W0 - W1) * r[first] / d                                     # (u_floor - u_bed) / d
+    w[first, 0], w[first, 1] = spin * x[first, 0] / r[first], spin * x[first, 1] / r[first]
+    w[:, 2] = rng.normal(0, 5, len(x))                                  # spin about z does not count
+    omega, spin_r, counts = core_layer_profile(x, v, w, R, d, n_layers=5)
+    core = r < 0.5 * R
+    assert counts.tolist() == [int(np.sum(core & (np.floor(x[:, 2] / d) == k))) for k in range(5)]
+    assert counts[4] == 0 and np.isnan(omega[4]) and np.isnan(spin_r[4])
+    assert omega[0] == pytest.approx(0.5 * (W0 + W1), rel=1e-12)
+    assert omega[1:4] == pytest.approx([W1] * 3, rel=1e-12)
+    # the mean of (W0 - W1) r / d over the core's first layer, r uniform in area on [0, R/2]: 2/3 R/2
+    assert spin_r[0] == pytest.approx(np.mean(spin[core[first]]), rel=1e-12)
+    assert spin_r[0] == pytest.approx((W0 - W1) * (2 / 3) * 0.5 * R / d, rel=0.03)  # 3 sd of a mean of ~1250 r
+    assert spin_r[1:4] == pytest.approx([0, 0, 0], abs=1e-12)
+    # frames pooled as a list of arrays give the same as one array
+    halves = [slice(0, 10000), slice(10000, None)]
+    pooled = core_layer_profile([x[h] for h in halves], [v[h] for h in halves], [w[h] for h in halves], R, d, 5)
+    assert np.allclose(pooled[0][:4], omega[:4], rtol=1e-12) and (pooled[2] == counts).all()

@@ -9,7 +9,8 @@ def _summary(impeller, complete=True, pct=50.0):
             "omega_core_rad_s": 9.0, "knight_omega_rad_s": 10.0, "omega_profile": [[0.5, 9.0], [0.9, 4.0]],
             "centroid_half_revolutions": 1.2, "settled_bed_depth_m": 0.027, "settled_solids_fraction": 0.58,
             "mixing_constant_per_rev": {"quadrants": 0.2, "annuli": 0.01}, "oscillation": {},
-            "mean_torque_run_Nm": 0.012, "mean_power_run_W": 0.13, "max_overlap_fraction": 0.1234}
+            "mean_torque_run_Nm": 0.012, "mean_power_run_W": 0.13, "max_overlap_fraction": 0.1234,
+            "core_omega_by_layer_rad_s": [8.5, 7.0, 6.9], "core_spin_by_layer_rad_s": [42.25, -1.5, 1.0]}
 
 
 def test_ladder_puts_the_rungs_side_by_side():
@@ -20,6 +21,8 @@ def test_ladder_puts_the_rungs_side_by_side():
     assert "| 87 % | 93 % (92 %) | 80 % (79 %) (incomplete, 6.6 rev) | not run |" in blade
     assert "9.00 rad/s = 0.90" in lines["| disc: rigid core omega (r < R/2) / Knight's omega_D"]
     assert "| 0.40 |" in lines["| disc: omega at r = 0.9 R / omega_D"]
+    layers = lines["| disc: core omega of the first / second layer of particles / omega_D; the first's spin about r [rad/s]"]
+    assert "| rigid core | 0.85 / 0.70; 42.2 | 0.85 / 0.70; 42.2 | not run |" in layers
     assert "12, 0.13" in lines["| blade: mean torque [mN m], power [W] in the run stage"]
     overlap = lines["| blade: largest overlap of the run [% of a contact diameter]"]
     assert "| - | 12.3 | 12.3 (incomplete, 6.6 rev) | not run |" in overlap

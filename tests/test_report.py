@@ -43,6 +43,9 @@ def test_rigid_rotation_report(tmp_path):
     summary = analyze(tmp_path / "rigid.h5", tmp_path / "out")
     assert summary["omega_core_rad_s"] == pytest.approx(spin, rel=1e-5)
     assert summary["knight_omega_rad_s"] == pytest.approx(math.sqrt(7 * 9.81 / (9 * 0.02)))
+    # every layer of the core turns with the bed, and nothing rolls
+    assert summary["core_omega_by_layer_rad_s"] == pytest.approx([spin] * 8, rel=1e-5)
+    assert summary["core_spin_by_layer_rad_s"] == pytest.approx([0.0] * 8, abs=1e-12)
     # rigid rotation leaves every annulus where it was: what remains is the sampling noise of ~30
     # particles per cell passing through fixed cells (a few %; a real mixing would give tens of %)
     assert abs(summary["percent_from_start_at_13_rev"]["annuli"]) < 8.0

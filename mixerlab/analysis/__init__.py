@@ -7,6 +7,7 @@ from .kinematics import (
     angular_velocity_profile,
     centroid_radius_in_diameters,
     centroids,
+    core_layer_profile,
     knight_omega,
 )
 from .labels import annulus_labels, layer_labels, quadrant_labels
@@ -29,6 +30,7 @@ __all__ = [
     "as_impeller_multiple",
     "centroid_radius_in_diameters",
     "centroids",
+    "core_layer_profile",
     "dominant_frequency",
     "exponential_mixing_constant",
     "knight_omega",

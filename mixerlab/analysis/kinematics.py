@@ -1,4 +1,5 @@
-"""Class centroids, angular-velocity profiles and the rigid-body estimate of Knight et al. (2001)."""
+"""Class centroids, angular-velocity profiles (against radius, and against height in the core) and the
+rigid-body estimate of Knight et al. (2001)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -59,6 +60,38 @@ def angular_velocity_profile(
     with np.errstate(invalid="ignore"):
         mean = sums / counts
     return 0.5 * (edges[1:] + edges[:-1]), mean, counts
+
+
+def core_layer_profile(
+    x: np.ndarray | Sequence[np.ndarray],
+    v: np.ndarray | Sequence[np.ndarray],
+    w: np.ndarray | Sequence[np.ndarray],
+    shell_radius: float,
+    diameter: float,
+    n_layers: int = 8,
+    core_fraction: float = 0.5,
+    r_min: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How the core (r < core_fraction R) turns, layer by layer of particles above the floor.
+
+    x, v, w: positions [m], velocities [m/s] and particle angular velocities [rad/s], shaped as for
+    angular_velocity_profile. Layer k holds the centres with k d <= z < (k + 1) d (d the mean
+    diameter [m]); its samples give the mean omega_z = (x vy - y vx) / r^2 about the mixer axis
+    [rad/s] and the mean spin about the radial direction, w . r_hat [rad/s]. A sphere rolling between
+    a floor moving at u and a layer above it at u' (both along phi) spins about r_hat at (u - u') / d,
+    so the first layer's spin says how far it works as a ball bearing under the bed.
+    Returns (omega_z per layer, spin per layer, sample counts); NaN for an empty layer.
+    """
+    x, v, w = _pooled(x), _pooled(v), _pooled(w)
+    r = np.hypot(x[:, 0], x[:, 1])
+    layer = np.floor(x[:, 2] / diameter).astype(int)
+    keep = (r >= r_min * shell_radius) & (r < core_fraction * shell_radius) & (layer >= 0) & (layer < n_layers)
+    x, v, w, r, layer = x[keep], v[keep], w[keep], r[keep], layer[keep]
+    omega = (x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0]) / r**2
+    spin = (x[:, 0] * w[:, 0] + x[:, 1] * w[:, 1]) / r
+    counts = np.bincount(layer, minlength=n_layers)
+    with np.errstate(invalid="ignore"):
+        return (np.bincount(layer, omega, n_layers) / counts, np.bincount(layer, spin, n_layers) / counts, counts)
 
 
 def knight_omega(shell_radius: float, g: float = 9.81) -> float:

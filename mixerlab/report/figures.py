@@ -71,13 +71,24 @@ def centroid_figure(a: RunAnalysis, path: Path) -> Path:
 
 
 def omega_figure(a: RunAnalysis, path: Path) -> Path:
-    """Figure 4: mean angular velocity against normalised radius, with Knight's omega_D."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    """Figure 4: mean angular velocity against normalised radius, with Knight's omega_D; beside it, the
+    core's (r < R/2) angular velocity against height, layer by layer of particles."""
+    fig, (ax, side) = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True, gridspec_kw={"width_ratios": [3, 2]})
     ok = np.isfinite(a.omega)
+    spin = abs(a.rpm) * 2 * np.pi / 60
     ax.plot(a.omega_r[ok], a.omega[ok], "o-", ms=3, color="k", label=f"particles (last {a.omega_window_s:.1f} s)")
-    ax.axhline(a.knight_omega, ls="--", color="#d62728", label=r"Knight $\omega_D=\sqrt{7g/9R}$")
-    ax.axhline(abs(a.rpm) * 2 * np.pi / 60, ls=":", color="0.4", label="impeller")
+    for axis in (ax, side):
+        axis.axhline(a.knight_omega, ls="--", color="#d62728", label=r"Knight $\omega_D=\sqrt{7g/9R}$")
+        axis.axhline(spin, ls=":", color="0.4", label="impeller")
     ax.set_xlim(0, 1)
+    if a.core_layers is not None:
+        omega = a.core_layers[0]
+        layers = np.flatnonzero(np.isfinite(omega))
+        side.plot(layers + 0.5, omega[layers], "s-", ms=3, color="k")
+    side.set_xlabel("height of the centre [d], core r < R/2")
+    side.set_ylabel(r"$\omega$ [rad/s]")
+    side.set_title("the core (r < R/2), layer by layer")
+    side.grid(alpha=0.3)
     return _finish(fig, ax, "r / R", r"$\omega$ [rad/s]", f"{a.impeller}: angular velocity profile", path, a)
 
 

@@ -37,6 +37,12 @@ def _omega_at(summary: dict, r_over_R: float) -> float:
     return min(profile, key=lambda p: abs(p[0] - r_over_R))[1] if profile else math.nan
 
 
+def _layer(summary: dict, key: str, k: int) -> float:
+    """Layer k of a by-layer list in the summary (NaN when the summary predates it or the layer is empty)."""
+    values = summary.get(key) or []
+    return values[k] if k < len(values) else math.nan
+
+
 def rows(runs: dict[str, dict[str, dict]]) -> list[tuple[str, str, list[str]]]:
     """(result, paper's value, one cell per rung) for runs[rung][impeller] = summary."""
     def cell(rung, impeller, text):
@@ -59,6 +65,11 @@ def rows(runs: dict[str, dict[str, dict]]) -> list[tuple[str, str, list[str]]]:
                               f"{_fmt(_get(s, 'omega_core_rad_s') / _get(s, 'knight_omega_rad_s'), '.2f')}"))
     out.append(line("disc: omega at r = 0.9 R / omega_D", "falls toward the wall", "disc",
                     lambda s: _fmt(_omega_at(s, 0.9) / _get(s, "knight_omega_rad_s"), ".2f")))
+    out.append(line("disc: core omega of the first / second layer of particles / omega_D; the first's spin "
+                    "about r [rad/s]", "rigid core", "disc",
+                    lambda s: f"{_fmt(_layer(s, 'core_omega_by_layer_rad_s', 0) / _get(s, 'knight_omega_rad_s'), '.2f')} / "
+                              f"{_fmt(_layer(s, 'core_omega_by_layer_rad_s', 1) / _get(s, 'knight_omega_rad_s'), '.2f')}; "
+                              f"{_fmt(_layer(s, 'core_spin_by_layer_rad_s', 0), '.1f')}"))
     for impeller in ("disc", "blade"):
         out.append(line(f"{impeller}: revolutions until the quadrant centroids reach half their radius",
                         "just over 1 (disc)" if impeller == "disc" else "-", impeller,

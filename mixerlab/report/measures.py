@@ -17,6 +17,7 @@ import numpy as np
 from mixerlab.analysis import (
     angular_velocity_profile,
     as_impeller_multiple,
+    core_layer_profile,
     centroid_radius_in_diameters,
     dominant_frequency,
     exponential_mixing_constant,
@@ -103,6 +104,7 @@ class RunAnalysis:
     load: ImpellerLoad | None = None  # None when the run file has no impeller torque
     guard_stop: dict | None = None    # {"t" [s], "step", "diagnosis"} when a stability guard stopped the run
     peak_overlap: tuple[float, float] = (math.nan, math.nan)  # largest overlap / contact diameter, its time [s]
+    core_layers: tuple[np.ndarray, np.ndarray] | None = None  # core omega_z and spin about r_hat [rad/s] by layer
 
     @property
     def complete(self) -> bool:
@@ -161,6 +163,8 @@ class RunAnalysis:
             "mean_torque_run_Nm": self.load.mean_torque if self.load else math.nan,
             "mean_power_run_W": self.load.mean_power if self.load else math.nan,
             "omega_profile": [[float(r), float(w)] for r, w in zip(self.omega_r, self.omega) if np.isfinite(w)],
+            "core_omega_by_layer_rad_s": _finite_list(self.core_layers[0]) if self.core_layers else [],
+            "core_spin_by_layer_rad_s": _finite_list(self.core_layers[1]) if self.core_layers else [],
             "centroid_half_revolutions": self.centroid_half_revolutions(),
         }
 
@@ -202,6 +206,10 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis = RunAnalysis(run.parameters.get("name", str(path)), params["impeller"]["type"], rpm, R, diameter, t,
                            revolutions, series, centroid, r_bins, omega, counts, min(omega_window_s, float(t[-1])),
                            knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
+    omega_z, spin, _ = core_layer_profile([run.positions[k].astype(np.float64) for k in window],
+                                          [run.velocities[k].astype(np.float64) for k in window],
+                                          [run.angular_velocities[k].astype(np.float64) for k in window], R, diameter)
+    analysis.core_layers = omega_z, spin
     analysis.oscillation = _oscillations(analysis)
     config = Config.from_dict(params)
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), duration_s(config)
@@ -214,6 +222,16 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.guard_stop = run.stop
     analysis.peak_overlap = _peak_overlap(run)
     return analysis
+
+
+def _finite_list(values: np.ndarray) -> list[float]:
+    """The leading finite values as floats (layers above the bed are empty, NaN)."""
+    out = []
+    for value in values:
+        if not np.isfinite(value):
+            break
+        out.append(float(value))
+    return out
 
 
 def _peak_overlap(run) -> tuple[float, float]:
