@@ -3,63 +3,21 @@
     mean_interval([81.2, 79.5, 83.0])           # Interval(n=3, mean=81.23, sd=1.75, low=76.9, high=85.6)
     welch_difference(setting, reference)         # Difference(diff, low, high, df); .counts: excludes 0
 
-The t quantile is computed here (the regularised incomplete beta function by its continued fraction,
-then bisection), so no statistics package is needed: it is exact to about 1e-12.
+The t quantiles are scipy.stats.t's.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+from scipy.stats import t as student_t
+
 LEVEL = 0.95
 
 
-def _beta_fraction(a: float, b: float, x: float) -> float:
-    """The continued fraction of the incomplete beta function (modified Lentz)."""
-    tiny = 1e-300
-    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 1000):
-        for aa in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                   -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1.0 + aa * d
-            d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + aa / c
-            c = c if abs(c) > tiny else tiny
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-16:
-            break
-    return h
-
-
-def betainc(a: float, b: float, x: float) -> float:
-    """The regularised incomplete beta function I_x(a, b), for a, b > 0 and 0 <= x <= 1."""
-    if x <= 0.0 or x >= 1.0:
-        return 0.0 if x <= 0.0 else 1.0
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x))
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _beta_fraction(a, b, x) / a
-    return 1.0 - front * _beta_fraction(b, a, 1.0 - x) / b
-
-
-def t_survival(t: float, df: float) -> float:
-    """P(T > t) of Student's t with df (> 0, not necessarily whole) degrees of freedom."""
-    tail = 0.5 * betainc(0.5 * df, 0.5, df / (df + t * t))
-    return tail if t >= 0 else 1.0 - tail
-
-
 def t_quantile(p: float, df: float) -> float:
-    """The t with P(T <= t) = p, for 0 < p < 1 (bisection on t_survival)."""
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    lo, hi = 0.0, 1.0
-    while t_survival(hi, df) > 1.0 - p:
-        lo, hi = hi, 2.0 * hi
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if t_survival(mid, df) > 1.0 - p else (lo, mid)
-    return 0.5 * (lo + hi)
+    """The t with P(T <= t) = p of Student's t with df (> 0, not necessarily whole) degrees of freedom."""
+    return float(student_t.ppf(p, df))
 
 
 @dataclass(frozen=True)
