@@ -12,7 +12,7 @@ from mixerlab.settings.config import Config
 from mixerlab.model.fill import fill_shell
 from mixerlab.model.geometry import impeller_for
 from mixerlab.io import read_run
-from mixerlab.analysis.bed import measure_bed
+from mixerlab.analysis.bed import floor_cover, measure_bed
 from mixerlab.analysis.labels import colour_labels
 from mixerlab.protocol import FILL, RECOLOUR, RUN, SETTLE, SPINUP, Protocol, Schedule
 from mixerlab.model.scene import Scene
@@ -88,6 +88,24 @@ def test_measure_bed_on_a_cubic_lattice():
     thrown = np.vstack([x, [[0, 0, 0.05], [0.01, 0, 0.06], [0, 0.01, 0.04]]])  # a few particles in flight
     again = measure_bed(thrown, np.full(len(thrown), r), radius_equal_area)
     assert again.depth_m == pytest.approx(bed.depth_m, abs=0.5 * r)
+
+
+@pytest.mark.parametrize("lattice, cover", [("square", math.pi / 4), ("hexagonal", math.pi / (2 * math.sqrt(3)))])
+def test_floor_cover_of_touching_monolayers(lattice, cover):
+    """Touching spheres on the floor cover pi/4 (square) or pi/(2 sqrt 3) (hexagonal) of it; the
+    layers above do not count. The core (r < R/2) is 60 diameters across, so counting the centres
+    inside its circle misses or adds at most a one-diameter rim (0.65 % and 0.24 % here)."""
+    r, R = 0.00075, 0.09
+    n = int(R / r)
+    i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+    if lattice == "square":
+        xy = np.column_stack([i.ravel(), j.ravel()]) * 2 * r
+    else:
+        xy = np.column_stack([(i + 0.5 * (j % 2)).ravel(), j.ravel() * math.sqrt(3) / 2]) * 2 * r
+    layers = [np.column_stack([xy, np.full(len(xy), (2 * k + 1) * r)]) for k in range(3)]
+    x = np.vstack(layers)
+    assert floor_cover(x, np.full(len(x), r), R) == pytest.approx(cover, rel=0.01)
+    assert floor_cover(layers[0], np.full(len(xy), r), R) == pytest.approx(floor_cover(x, np.full(len(x), r), R))
 
 
 def test_colour_labels():

@@ -9,6 +9,7 @@ from mixerlab.settings.config import Config, ProtocolConfig, ShellConfig
 from mixerlab.model.frame import Frame
 from mixerlab.io import RunWriter
 from mixerlab.protocol import RECOLOUR, RUN
+from mixerlab.report.measures import analyze_run
 from mixerlab.report.reproduction import analyze
 
 
@@ -46,15 +47,21 @@ def test_rigid_rotation_report(tmp_path):
     # every layer of the core turns with the bed, and nothing rolls
     assert summary["core_omega_by_layer_rad_s"] == pytest.approx([spin] * 8, rel=1e-5)
     assert summary["core_spin_by_layer_rad_s"] == pytest.approx([0.0] * 8, abs=1e-12)
+    analysis = analyze_run(tmp_path / "rigid.h5")
+    assert analysis.first_layer.spin == pytest.approx(np.zeros(len(analysis.t)), abs=1e-12)
+    assert analysis.first_layer.omega_second == pytest.approx(np.full(len(analysis.t), spin), rel=1e-5)
+    # turning rigidly about the axis keeps every particle in or out of the core's first layer
+    assert summary["first_layer_cover"][0] > 0 and summary["first_layer_cover"][1] == summary["first_layer_cover"][0]
     # rigid rotation leaves every annulus where it was: what remains is the sampling noise of ~30
     # particles per cell passing through fixed cells (a few %; a real mixing would give tens of %)
     assert abs(summary["percent_from_start_at_13_rev"]["annuli"]) < 8.0
     assert summary["percent_mixed_at_recolour"]["annuli"] < 40.0
     for name in ("report.md", "report.html", "summary.json", "table1.png", "default-cov.png",
-                 "default-rate.png", "default-centroids.png", "default-omega.png", "default-snapshots.png"):
+                 "default-rate.png", "default-centroids.png", "default-omega.png", "default-snapshots.png",
+                 "default-first-layer.png"):
         assert (tmp_path / "out" / name).stat().st_size > 500, name
     page = (tmp_path / "out" / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == 6
+    assert page.count("data:image/png;base64,") == 7
     assert json.loads((tmp_path / "out" / "summary.json").read_text())[0]["impeller"] == "blade"
 
 

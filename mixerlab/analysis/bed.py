@@ -1,4 +1,5 @@
-"""The settled bed's depth [m] and solids fraction, from particle positions and radii (numpy)."""
+"""The settled bed's depth [m] and solids fraction, and how much of the floor its first layer of
+particles covers, from particle positions and radii (numpy)."""
 from __future__ import annotations
 
 import math
@@ -53,3 +54,16 @@ def measure_bed(x: np.ndarray, radius: np.ndarray, shell_radius_m: float) -> Bed
     k = int(np.nonzero(smooth >= half)[0][-1])
     depth = centres[k] + dz * (smooth[k] - half) / (smooth[k] - smooth[k + 1])
     return BedMeasure(depth_m=float(depth), solids_fraction=bulk)
+
+
+def floor_cover(x: np.ndarray, radius: np.ndarray, shell_radius_m: float, core_fraction: float = 0.5) -> float:
+    """Fraction of the floor inside r < core_fraction R that the first layer of particles covers.
+
+    The first layer is the centres below one mean diameter (as in analysis.core_layer_profile); each
+    covers its own cross-section pi a^2. Touching spheres of one size cover pi/4 = 0.785 on a square
+    lattice and pi/(2 sqrt 3) = 0.907 on a hexagonal one.
+    """
+    x, r = np.asarray(x, float), np.asarray(radius, float)
+    core = core_fraction * shell_radius_m
+    first = (x[:, 2] < 2.0 * float(r.mean())) & (np.hypot(x[:, 0], x[:, 1]) < core)
+    return float(np.sum(np.pi * r[first] ** 2) / (np.pi * core**2))

@@ -92,6 +92,23 @@ def omega_figure(a: RunAnalysis, path: Path) -> Path:
     return _finish(fig, ax, "r / R", r"$\omega$ [rad/s]", f"{a.impeller}: angular velocity profile", path, a)
 
 
+def first_layer_figure(a: RunAnalysis, path: Path) -> Path:
+    """The core's first layer of particles against revolutions: its spin about r (rolling between the
+    floor and the bed), the second layer's omega over Knight's omega_D, and the floor it covers."""
+    layer = a.first_layer
+    fig, (ax, right) = plt.subplots(1, 2, figsize=(9, 3.6))
+    ax.plot(a.revolutions, layer.spin, color="k", label="first layer: spin about r")
+    ax.axhline(0, color="0.6", lw=0.8)
+    right.plot(a.revolutions, layer.omega_second / a.knight_omega, color="#1f77b4",
+               label=r"second layer: $\omega / \omega_D$")
+    right.plot(a.revolutions, layer.cover, color="#d62728", label="first layer: floor covered")
+    right.set(xlabel="revolutions after recolour", ylim=(0, 1.05))
+    right.legend(fontsize=8)
+    right.grid(alpha=0.3)
+    return _finish(fig, ax, "revolutions after recolour", "spin [rad/s]",
+                   f"{a.impeller}: the core's first layer (r < R/2)", path, a)
+
+
 def torque_figure(a: RunAnalysis, path: Path) -> Path:
     """The impeller torque against time (each frame's mean over the interval before it), with the
     recolour and the run-stage mean marked."""
@@ -171,6 +188,7 @@ def run_figures(a: RunAnalysis, out: Path) -> dict[str, Path]:
                "Figure 8 (mixing rate)": rate_figure(a, out / f"{stem}-rate.png"),
                "Figure 9 (centroids)": centroid_figure(a, out / f"{stem}-centroids.png"),
                "Figure 4 (omega(r))": omega_figure(a, out / f"{stem}-omega.png"),
+               "The core's first layer (rolling under the bed)": first_layer_figure(a, out / f"{stem}-first-layer.png"),
                "Figures 2 and 5 (one quadrant by height)": snapshot_figure(a, out / f"{stem}-snapshots.png")}
     if a.load is not None:  # run files written before the torque was recorded have none
         figures["Impeller torque"] = torque_figure(a, out / f"{stem}-torque.png")

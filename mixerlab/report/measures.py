@@ -28,7 +28,7 @@ from mixerlab.analysis import (
 )
 from mixerlab.settings.config import Config
 from mixerlab.io import read_run
-from mixerlab.analysis.bed import measure_bed
+from mixerlab.analysis.bed import floor_cover, measure_bed
 from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
 from mixerlab.protocol.schedule import RECOLOUR, RUN, SETTLE, duration_s, reached_end
 
@@ -56,6 +56,17 @@ class ColouringSeries:
     percent_per_class: np.ndarray
     lacey: np.ndarray
     rate_per_revolution: np.ndarray
+
+
+@dataclass
+class FirstLayer:
+    """The core's (r < R/2) first layer of particles above the floor at each frame from the recolour:
+    its mean spin about the radial direction [rad/s] (rolling under the bed), the second layer's mean
+    omega_z [rad/s], and the floor the first layer covers (analysis.floor_cover)."""
+
+    spin: np.ndarray
+    omega_second: np.ndarray
+    cover: np.ndarray
 
 
 @dataclass
@@ -105,6 +116,7 @@ class RunAnalysis:
     guard_stop: dict | None = None    # {"t" [s], "step", "diagnosis"} when a stability guard stopped the run
     peak_overlap: tuple[float, float] = (math.nan, math.nan)  # largest overlap / contact diameter, its time [s]
     core_layers: tuple[np.ndarray, np.ndarray] | None = None  # core omega_z and spin about r_hat [rad/s] by layer
+    first_layer: FirstLayer | None = None  # the core's first layer against time
 
     @property
     def complete(self) -> bool:
@@ -165,6 +177,8 @@ class RunAnalysis:
             "omega_profile": [[float(r), float(w)] for r, w in zip(self.omega_r, self.omega) if np.isfinite(w)],
             "core_omega_by_layer_rad_s": _finite_list(self.core_layers[0]) if self.core_layers else [],
             "core_spin_by_layer_rad_s": _finite_list(self.core_layers[1]) if self.core_layers else [],
+            "first_layer_cover": ([float(self.first_layer.cover[0]), float(self.first_layer.cover[-1])]
+                                  if self.first_layer else []),
             "centroid_half_revolutions": self.centroid_half_revolutions(),
         }
 
@@ -210,6 +224,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
                                           [run.velocities[k].astype(np.float64) for k in window],
                                           [run.angular_velocities[k].astype(np.float64) for k in window], R, diameter)
     analysis.core_layers = omega_z, spin
+    analysis.first_layer = _first_layer(run, frames, R, diameter)
     analysis.oscillation = _oscillations(analysis)
     config = Config.from_dict(params)
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), duration_s(config)
@@ -222,6 +237,19 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.guard_stop = run.stop
     analysis.peak_overlap = _peak_overlap(run)
     return analysis
+
+
+def _first_layer(run, frames, shell_radius: float, diameter: float) -> FirstLayer:
+    """The core's first layer at each of the frames (see FirstLayer)."""
+    spin, omega, cover = [], [], []
+    for k in frames:
+        x = run.positions[k].astype(np.float64)
+        om, sp, _ = core_layer_profile(x, run.velocities[k].astype(np.float64),
+                                       run.angular_velocities[k].astype(np.float64), shell_radius, diameter, 2)
+        spin.append(sp[0])
+        omega.append(om[1])
+        cover.append(floor_cover(x, run.radius, shell_radius))
+    return FirstLayer(np.array(spin), np.array(omega), np.array(cover))
 
 
 def _finite_list(values: np.ndarray) -> list[float]:
