@@ -17,8 +17,8 @@ import numpy as np
 from mixerlab.analysis import (
     angular_velocity_profile,
     as_impeller_multiple,
-    core_layer_profile,
     centroid_radius_in_diameters,
+    core_layer_profile,
     dominant_frequency,
     exponential_mixing_constant,
     knight_omega,
