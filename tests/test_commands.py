@@ -21,8 +21,8 @@ def test_analyze_writes_figures_and_prints_json(smoke_run, tmp_path, capsys):
     assert 0 <= summary["percent_mixed_at_13_rev"]["quadrants"] <= 110
     assert (tmp_path / "rep" / "report.html").stat().st_size > 10_000
     assert sorted(p.name for p in (tmp_path / "rep").glob("*.png")) == [
-        "smoke-centroids.png", "smoke-cov.png", "smoke-omega.png", "smoke-rate.png", "smoke-snapshots.png",
-        "smoke-torque.png", "table1.png"]
+        "smoke-centroids.png", "smoke-cov.png", "smoke-first-layer.png", "smoke-omega.png", "smoke-rate.png",
+        "smoke-snapshots.png", "smoke-torque.png", "table1.png"]
 
 
 def test_reproduce_reuses_complete_runs(smoke_run, tmp_path, capsys):
