@@ -220,11 +220,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis = RunAnalysis(run.parameters.get("name", str(path)), params["impeller"]["type"], rpm, R, diameter, t,
                            revolutions, series, centroid, r_bins, omega, counts, min(omega_window_s, float(t[-1])),
                            knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
-    omega_z, spin, _ = core_layer_profile([run.positions[k].astype(np.float64) for k in window],
-                                          [run.velocities[k].astype(np.float64) for k in window],
-                                          [run.angular_velocities[k].astype(np.float64) for k in window], R, diameter)
-    analysis.core_layers = omega_z, spin
-    analysis.first_layer = _first_layer(run, frames, R, diameter)
+    analysis.core_layers, analysis.first_layer = _core_layers(run, frames, window, R, diameter)
     analysis.oscillation = _oscillations(analysis)
     config = Config.from_dict(params)
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), duration_s(config)
@@ -239,17 +235,26 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     return analysis
 
 
-def _first_layer(run, frames, shell_radius: float, diameter: float) -> FirstLayer:
-    """The core's first layer at each of the frames (see FirstLayer)."""
-    spin, omega, cover = [], [], []
+def _core_layers(run, frames, window, shell_radius: float, diameter: float
+                 ) -> tuple[tuple[np.ndarray, np.ndarray], FirstLayer]:
+    """The core's layers frame by frame: their omega_z and spin pooled over the `window` frames (the
+    sample-weighted mean of each frame's means), and the first layer at each of `frames`."""
+    omega, spin, counts, cover = [], [], [], []
     for k in frames:
         x = run.positions[k].astype(np.float64)
-        om, sp, _ = core_layer_profile(x, run.velocities[k].astype(np.float64),
-                                       run.angular_velocities[k].astype(np.float64), shell_radius, diameter, 2)
-        spin.append(sp[0])
-        omega.append(om[1])
+        om, sp, n = core_layer_profile(x, run.velocities[k].astype(np.float64),
+                                       run.angular_velocities[k].astype(np.float64), shell_radius, diameter)
+        omega.append(om)
+        spin.append(sp)
+        counts.append(n)
         cover.append(floor_cover(x, run.radius, shell_radius))
-    return FirstLayer(np.array(spin), np.array(omega), np.array(cover))
+    omega, spin, counts = np.array(omega), np.array(spin), np.array(counts)
+    in_window = set(window)
+    inside = [i for i, k in enumerate(frames) if k in in_window]
+    n = counts[inside]
+    with np.errstate(invalid="ignore"):
+        pooled = tuple(np.nansum(m[inside] * n, axis=0) / n.sum(axis=0) for m in (omega, spin))
+    return pooled, FirstLayer(spin[:, 0], omega[:, 1], np.array(cover))
 
 
 def _finite_list(values: np.ndarray) -> list[float]:

@@ -43,7 +43,7 @@ def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
               f"- core (r < R/2) angular velocity: {s['omega_core_rad_s']:.2f} rad/s = "
               f"{s['omega_core_over_impeller']:.2f} of the impeller's {s['impeller_omega_rad_s']:.2f} rad/s; "
               f"Knight's omega_D = {s['knight_omega_rad_s']:.2f} rad/s"]
-    if s["core_omega_by_layer_rad_s"][:2] and s["core_spin_by_layer_rad_s"] and s["first_layer_cover"]:
+    if len(s["core_omega_by_layer_rad_s"]) >= 2 and s["core_spin_by_layer_rad_s"] and s["first_layer_cover"]:
         lines.append(f"- the core's first and second layer of particles above the floor turn at "
                      f"{s['core_omega_by_layer_rad_s'][0]:.2f} and {s['core_omega_by_layer_rad_s'][1]:.2f} rad/s; "
                      f"the first spins about the radial direction at {s['core_spin_by_layer_rad_s'][0]:.1f} rad/s "
