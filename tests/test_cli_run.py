@@ -187,6 +187,7 @@ BAD_INPUT = [
     ("dt above the limit", {}, [SMOKE, "--set", "numerics.dt_fraction=0.2"], "'numerics.dt_fraction' = 0.2"),
     ("unknown impeller", {}, [SMOKE, "--set", "impeller.type=paddle"], "allowed: blade, disc, mesh, none"),
     ("unknown colouring", {}, [SMOKE, "--set", "protocol.colouring=stripes"], "allowed: quadrants, annuli"),
+    ("unknown fill", {}, [SMOKE, "--set", "particles.fill=poured"], "'particles.fill' = 'poured': allowed: lattice, random"),
     ("missing preset", {}, ["nope.toml"], "'nope.toml' not found"),
     ("malformed TOML", {"bad.toml": b"[shell\nradius_m = 1\n"}, ["bad.toml"], "not valid TOML"),
     ("preset not UTF-8", {"bin.toml": b"\xff\xfe[shell]\n"}, ["bin.toml"], "cannot read 'bin.toml' as UTF-8 TOML"),

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixerlab.settings.config import Config
+from mixerlab.settings.config import Config, ConfigError
+from mixerlab.model import fill as fill_module
 from mixerlab.model.fill import fill_shell
 from mixerlab.model.geometry import impeller_for
 from mixerlab.io import read_run
@@ -116,9 +117,10 @@ def test_colour_labels():
     assert colour_labels("layers", x, 0.02, 0.02, 0.0).tolist() == [0, 1, 1, 3]
 
 
+@pytest.mark.parametrize("fill", ["lattice", "random"])
 @pytest.mark.parametrize("preset", ["classroom", "smoke"])
-def test_fill_has_no_overlapping_pair_and_clears_the_walls(preset):
-    config = Config.from_toml(PRESETS / f"{preset}.toml")
+def test_fill_has_no_overlapping_pair_and_clears_the_walls(preset, fill):
+    config = Config.from_toml(PRESETS / f"{preset}.toml", overrides=[f"particles.fill={fill}"])
     x, r = fill_shell(config, np.random.default_rng(config.seed), impeller_for(config))
     for lo in range(0, len(x), 500):  # brute force over all pairs
         d = np.linalg.norm(x[lo:lo + 500, None, :] - x[None, :, :], axis=2)
@@ -127,8 +129,40 @@ def test_fill_has_no_overlapping_pair_and_clears_the_walls(preset):
         assert gap.min() > 0
     assert (x[:, 2] > r).all() and (np.hypot(x[:, 0], x[:, 1]) + r < config.shell.radius_m).all()
     blade = config.impeller
-    inside = (np.abs(x[:, 1]) < 0.5 * blade.blade_thickness_m + r) & (x[:, 2] < blade.blade_height_m + r)
+    tip = config.shell.radius_m - blade.blade_wall_clearance_m  # blade_span_m = 0 in both presets
+    inside = ((np.abs(x[:, 1]) < 0.5 * blade.blade_thickness_m + r) & (np.abs(x[:, 0]) < tip + r)
+              & (x[:, 2] < blade.blade_height_m + r))
     assert not inside.any()  # the blade lies along x at angle 0
+    assert len(x) == fill_module.particle_count(config)
+
+
+def test_random_fill_is_uniform_in_its_column_and_has_no_lattice():
+    """The random fill of the fast disc (5 946 spheres): equal volumes of the column hold equal counts
+    (Poisson scatter, sqrt(n/8) = 27: 5 sigma allowed), and the floor layer has no lattice: its
+    x coordinates, folded on the lattice pitch 1.1 d, spread over the pitch (a lattice puts them within
+    the 0.05 d jitter of one value)."""
+    config = Config.from_toml(PRESETS / "fast-disc-quadrants.toml", overrides=["particles.fill=random"])
+    x, _ = fill_shell(config, np.random.default_rng(1), impeller_for(config))
+    d, r_fit = config.particles.diameter_max_m, config.shell.radius_m - 0.55 * config.particles.diameter_max_m
+    z_lo, z_hi = 0.55 * d, x[:, 2].max()
+    inner = np.hypot(x[:, 0], x[:, 1]) < r_fit / math.sqrt(2)  # equal areas inside and outside
+    lower = x[:, 2] < 0.5 * (z_lo + z_hi)
+    for part in (inner & lower, inner & ~lower, ~inner & lower, ~inner & ~lower):
+        assert abs(part.sum() - len(x) / 4) < 5 * math.sqrt(len(x) / 4)
+    lattice = Config.from_toml(PRESETS / "fast-disc-quadrants.toml")
+    for cfg, spread in ((config, True), (lattice, False)):
+        xs, _ = fill_shell(cfg, np.random.default_rng(1), impeller_for(cfg))
+        floor = xs[xs[:, 2] < xs[:, 2].min() + 0.5 * d]
+        folded = np.mod(floor[:, 0], 1.1 * d) / (1.1 * d)
+        assert (np.histogram(folded, bins=10, range=(0, 1))[0].min() > 0.05 * len(floor)) == spread
+
+
+def test_random_fill_refuses_more_than_its_column_takes():
+    """Random sequential insertion jams at a packing of 0.38: 800 spheres in the smoke shell (a packing of
+    0.43 in spheres of the fill's least distance, counting their reach beyond the centres' column) are refused."""
+    config = Config.from_toml(PRESETS / "smoke.toml", overrides=["particles.fill=random", "particles.count=800"])
+    with pytest.raises(ConfigError, match="'particles.fill' = 'random': needs 800 particles but .* took only"):
+        fill_shell(config, np.random.default_rng(1), impeller_for(config))
 
 
 def test_settled_bed_reaches_the_target_depth(tmp_path):

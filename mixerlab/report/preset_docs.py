@@ -60,6 +60,8 @@ DESCRIPTIONS = {
     "particles.density_kg_m3": "particle density [kg/m^3]",
     "particles.bed_depth_m": "target settled bed depth [m], < shell.height_m; sets the count at solids fraction 0.60",
     "particles.count": "particle count; 0 = from bed_depth_m",
+    "particles.fill": "how the shell is filled: lattice (a jittered square lattice) or random (random "
+                      "sequential insertion; settles into a disordered bed)",
     "particles.fill_spacing": "fill lattice pitch in units of diameter_max_m, >= 1.1",
     **{f"material.*.{key}": text for key, text in _MATERIAL.items()},
     "numerics.dt_fraction": f"time step as a fraction of the smallest collision time t_c, in (0, {MAX_DT_FRACTION}]",

@@ -72,8 +72,9 @@ class ImpellerConfig:
 class ParticlesConfig:
     """Near mono-size spheres, diameters uniform in [diameter_min_m, diameter_max_m].
 
-    count 0 means from bed_depth_m; fill_spacing is the fill lattice pitch in units of d_max
-    (at least 1.0 + 2 x 0.05 jitter, so that no two particles overlap).
+    count 0 means from bed_depth_m; fill: how the shell is filled, "lattice" or "random" (see
+    mixerlab.model.fill); fill_spacing is the fill lattice pitch in units of d_max (at least
+    1.0 + 2 x 0.05 jitter, so that no two particles overlap).
     """
 
     diameter_min_m: float = 0.00145
@@ -81,6 +82,7 @@ class ParticlesConfig:
     density_kg_m3: float = 2500.0
     bed_depth_m: float = 0.025
     count: int = 0
+    fill: str = "lattice"
     fill_spacing: float = 1.10
 
 
@@ -271,6 +273,7 @@ PRECISIONS = ("float32", "float64")
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
 MAX_DT_FRACTION = 1.0 / 8.0
 DAMPINGS = ("dashpot", "clamped")
+FILLS = ("lattice", "random")
 
 
 def dt_fraction_of(c: "Config") -> float:
@@ -330,6 +333,7 @@ def validate(c: Config) -> None:
     _require(p.bed_depth_m < s.height_m, "particles.bed_depth_m", p.bed_depth_m,
              f"the bed must be shallower than the shell (shell.height_m = {s.height_m:g})")
     _require(p.count >= 0, "particles.count", p.count, "must be >= 0 (0 = from bed_depth_m)")
+    _require(p.fill in FILLS, "particles.fill", p.fill, f"allowed: {', '.join(FILLS)}")
     _require(math.isfinite(p.fill_spacing) and p.fill_spacing >= 1.1, "particles.fill_spacing", p.fill_spacing,
              "must be >= 1.1 (pitch in d_max; smaller would overlap particles at the fill)")
     g = c.guards
