@@ -33,7 +33,7 @@ _MATERIAL = {
 }
 DESCRIPTIONS = {
     "name": "run name, used for the default run file runs/<name>.h5; default: the preset file's stem",
-    "seed": "seed of the fill (lattice jitter and particle diameters), >= 0",
+    "seed": "seed of the fill (lattice jitter or random positions, and particle diameters), >= 0",
     "gravity_m_s2": "gravitational acceleration along -z [m/s^2]",
     "shell.radius_m": "inner radius R of the vertical cylindrical shell [m]; assumption: 0.070",
     "shell.height_m": "height of the shell [m]; assumption: 0.080",
@@ -115,8 +115,8 @@ PROTOCOL = f"""\
 steps through the stages below; a frame's `stage` observable is the index in
 ({', '.join(STAGES)}).
 
-- **fill**: loose, non-overlapping lattice fill; the count gives the target depth at solids
-  fraction 0.60. **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller
+- **fill**: loose, non-overlapping fill (`particles.fill`: a jittered lattice, or random sequential
+  insertion into a column of the shell); the count gives the target depth at solids fraction 0.60. **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller
   ramps linearly from rest to `impeller.rpm` over `protocol.spinup_ramp_s`, then turns at that
   speed until it has made `protocol.spinup_revolutions` in all. **recolour**: labels by position at that
   instant (quadrants start at the impeller angle, so a blade lies on a boundary; 4 equal-area
