@@ -107,6 +107,7 @@ def test_floor_cover_of_touching_monolayers(lattice, cover):
     x = np.vstack(layers)
     assert floor_cover(x, np.full(len(x), r), R) == pytest.approx(cover, rel=0.01)
     assert floor_cover(layers[0], np.full(len(xy), r), R) == pytest.approx(floor_cover(x, np.full(len(x), r), R))
+    assert floor_cover(x, np.full(len(x), r), R, diameter=4 * r) == pytest.approx(2 * cover, rel=0.01)  # two layers
 
 
 def test_colour_labels():

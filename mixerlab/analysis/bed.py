@@ -56,14 +56,16 @@ def measure_bed(x: np.ndarray, radius: np.ndarray, shell_radius_m: float) -> Bed
     return BedMeasure(depth_m=float(depth), solids_fraction=bulk)
 
 
-def floor_cover(x: np.ndarray, radius: np.ndarray, shell_radius_m: float, core_fraction: float = 0.5) -> float:
+def floor_cover(x: np.ndarray, radius: np.ndarray, shell_radius_m: float, diameter: float | None = None,
+                core_fraction: float = 0.5) -> float:
     """Fraction of the floor inside r < core_fraction R that the first layer of particles covers.
 
-    The first layer is the centres below one mean diameter (as in analysis.core_layer_profile); each
-    covers its own cross-section pi a^2. Touching spheres of one size cover pi/4 = 0.785 on a square
+    The first layer is the centres below one diameter [m] (the mean, as in analysis.core_layer_profile;
+    by default twice the mean radius); each covers its own cross-section pi a^2. Touching spheres of one size cover pi/4 = 0.785 on a square
     lattice and pi/(2 sqrt 3) = 0.907 on a hexagonal one.
     """
     x, r = np.asarray(x, float), np.asarray(radius, float)
     core = core_fraction * shell_radius_m
-    first = (x[:, 2] < 2.0 * float(r.mean())) & (np.hypot(x[:, 0], x[:, 1]) < core)
+    d = 2.0 * float(r.mean()) if diameter is None else diameter
+    first = (x[:, 2] < d) & (np.hypot(x[:, 0], x[:, 1]) < core)
     return float(np.sum(np.pi * r[first] ** 2) / (np.pi * core**2))

@@ -247,7 +247,7 @@ def _core_layers(run, frames, window, shell_radius: float, diameter: float
         omega.append(om)
         spin.append(sp)
         counts.append(n)
-        cover.append(floor_cover(x, run.radius, shell_radius))
+        cover.append(floor_cover(x, run.radius, shell_radius, diameter))
     omega, spin, counts = np.array(omega), np.array(spin), np.array(counts)
     in_window = set(window)
     inside = [i for i, k in enumerate(frames) if k in in_window]
