@@ -137,6 +137,17 @@ def test_fill_has_no_overlapping_pair_and_clears_the_walls(preset, fill):
     assert len(x) == fill_module.particle_count(config)
 
 
+@pytest.mark.parametrize("fill", ["lattice", "random"])
+def test_fill_clears_a_mesh_impeller(fill):
+    """The mesh blade of the fast-meshblade preset: no sphere of either fill reaches the mesh
+    (MeshImpeller.distance: to the triangles, 0 inside by the winding number), and the fill keeps its
+    count."""
+    config = Config.from_toml(PRESETS / "fast-meshblade-quadrants.toml", overrides=[f"particles.fill={fill}"])
+    mesh = impeller_for(config)
+    x, r = fill_shell(config, np.random.default_rng(1), mesh)
+    assert (mesh.distance(x) > r).all() and len(x) == fill_module.particle_count(config)
+
+
 def test_random_fill_is_uniform_in_its_column_and_has_no_lattice():
     """The random fill of the fast disc (5 946 spheres): equal volumes of the column hold equal counts
     (Poisson scatter, sqrt(n/8) = 27: 5 sigma allowed), and the floor layer has no lattice: its
