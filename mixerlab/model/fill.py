@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from scipy.spatial import cKDTree
 
 from mixerlab.model.budget import check_memory
@@ -109,7 +108,6 @@ def fill_shell(config: Config, rng: np.random.Generator, impeller) -> tuple[np.n
     p = config.particles
     n = particle_count(config)
     check_memory(config, n)
-    d = p.diameter_max_m
     if p.fill == "random":
         x = random_sites(config, impeller, n, rng)
         return x, 0.5 * rng.uniform(p.diameter_min_m, p.diameter_max_m, size=n)
@@ -119,6 +117,7 @@ def fill_shell(config: Config, rng: np.random.Generator, impeller) -> tuple[np.n
         raise ConfigError(
             f"'{key}' = {value:g}: needs {n} particles but the shell holds only {len(sites)} at fill spacing; "
             f"use a taller or wider shell, or fewer particles")
+    d = p.diameter_max_m
     x = sites[:n] + rng.uniform(-JITTER * d, JITTER * d, size=(n, 3))
     radius = 0.5 * rng.uniform(p.diameter_min_m, p.diameter_max_m, size=n)
     return x, radius
