@@ -150,7 +150,7 @@ def test_fill_clears_a_mesh_impeller(fill):
 
 def test_random_fill_is_uniform_in_its_column_and_has_no_lattice():
     """The random fill of the fast disc (5 946 spheres): equal volumes of the column hold equal counts
-    (Poisson scatter, sqrt(n/8) = 27: 5 sigma allowed), and the floor layer has no lattice: its
+    (Poisson scatter, sqrt(n/4) = 39: 5 sigma allowed), and the floor layer has no lattice: its
     x coordinates, folded on the lattice pitch 1.1 d, spread over the pitch (a lattice puts them within
     the 0.05 d jitter of one value)."""
     config = Config.from_toml(PRESETS / "fast-disc-quadrants.toml", overrides=["particles.fill=random"])
@@ -162,8 +162,7 @@ def test_random_fill_is_uniform_in_its_column_and_has_no_lattice():
     for part in (inner & lower, inner & ~lower, ~inner & lower, ~inner & ~lower):
         assert abs(part.sum() - len(x) / 4) < 5 * math.sqrt(len(x) / 4)
     lattice = Config.from_toml(PRESETS / "fast-disc-quadrants.toml")
-    for cfg, spread in ((config, True), (lattice, False)):
-        xs, _ = fill_shell(cfg, np.random.default_rng(1), impeller_for(cfg))
+    for xs, spread in ((x, True), (fill_shell(lattice, np.random.default_rng(1), impeller_for(lattice))[0], False)):
         floor = xs[xs[:, 2] < xs[:, 2].min() + 0.5 * d]
         folded = np.mod(floor[:, 0], 1.1 * d) / (1.1 * d)
         assert (np.histogram(folded, bins=10, range=(0, 1))[0].min() > 0.05 * len(floor)) == spread

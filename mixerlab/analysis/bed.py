@@ -61,8 +61,8 @@ def floor_cover(x: np.ndarray, radius: np.ndarray, shell_radius_m: float, diamet
     """Fraction of the floor inside r < core_fraction R that the first layer of particles covers.
 
     The first layer is the centres below one diameter [m] (the mean, as in analysis.core_layer_profile;
-    by default twice the mean radius); each covers its own cross-section pi a^2. Touching spheres of one size cover pi/4 = 0.785 on a square
-    lattice and pi/(2 sqrt 3) = 0.907 on a hexagonal one.
+    by default twice the mean radius); each covers its own cross-section pi a^2. Touching spheres of
+    one size cover pi/4 = 0.785 on a square lattice and pi/(2 sqrt 3) = 0.907 on a hexagonal one.
     """
     x, r = np.asarray(x, float), np.asarray(radius, float)
     core = core_fraction * shell_radius_m

@@ -108,9 +108,13 @@ def fill_shell(config: Config, rng: np.random.Generator, impeller) -> tuple[np.n
     p = config.particles
     n = particle_count(config)
     check_memory(config, n)
-    if p.fill == "random":
-        x = random_sites(config, impeller, n, rng)
-        return x, 0.5 * rng.uniform(p.diameter_min_m, p.diameter_max_m, size=n)
+    x = random_sites(config, impeller, n, rng) if p.fill == "random" else _jittered_lattice(config, impeller, n, rng)
+    return x, 0.5 * rng.uniform(p.diameter_min_m, p.diameter_max_m, size=n)
+
+
+def _jittered_lattice(config: Config, impeller, n: int, rng: np.random.Generator) -> np.ndarray:
+    """The first n lattice sites [m] (n, 3), each jittered by up to JITTER d_max per axis."""
+    p = config.particles
     sites = lattice_sites(config, impeller)
     if n > len(sites):
         key, value = ("particles.count", p.count) if p.count > 0 else ("particles.bed_depth_m", p.bed_depth_m)
@@ -118,6 +122,4 @@ def fill_shell(config: Config, rng: np.random.Generator, impeller) -> tuple[np.n
             f"'{key}' = {value:g}: needs {n} particles but the shell holds only {len(sites)} at fill spacing; "
             f"use a taller or wider shell, or fewer particles")
     d = p.diameter_max_m
-    x = sites[:n] + rng.uniform(-JITTER * d, JITTER * d, size=(n, 3))
-    radius = 0.5 * rng.uniform(p.diameter_min_m, p.diameter_max_m, size=n)
-    return x, radius
+    return sites[:n] + rng.uniform(-JITTER * d, JITTER * d, size=(n, 3))

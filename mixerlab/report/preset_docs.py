@@ -116,8 +116,8 @@ steps through the stages below; a frame's `stage` observable is the index in
 ({', '.join(STAGES)}).
 
 - **fill**: loose, non-overlapping fill (`particles.fill`: a jittered lattice, or random sequential
-  insertion into a column of the shell); the count gives the target depth at solids fraction 0.60. **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller
-  ramps linearly from rest to `impeller.rpm` over `protocol.spinup_ramp_s`, then turns at that
+  insertion into a column of the shell); the count gives the target depth at solids fraction 0.60.
+  **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller ramps linearly from rest to `impeller.rpm` over `protocol.spinup_ramp_s`, then turns at that
   speed until it has made `protocol.spinup_revolutions` in all. **recolour**: labels by position at that
   instant (quadrants start at the impeller angle, so a blade lies on a boundary; 4 equal-area
   annuli; 4 equal layers of the measured bed). **run**: `protocol.run_s` more.
