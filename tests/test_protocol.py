@@ -1,6 +1,7 @@
 """The protocol's stages and schedule, the bed measurement, the fill, and one real settle."""
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -176,24 +177,29 @@ def test_random_fill_refuses_more_than_its_column_takes():
         fill_shell(config, np.random.default_rng(1), impeller_for(config))
 
 
-def test_settled_bed_reaches_the_target_depth(tmp_path):
-    """SLOW (5-15 s on two shared cores): ~1800 spheres of 3 mm settle for 0.15 s in a 60 mm shell,
-    run through `mixerlab run` in a fresh process (a second Simulator in one process recompiles)."""
+@pytest.mark.parametrize("fill, settle_s", [("lattice", 0.15), ("random", 0.25)])
+def test_settled_bed_reaches_the_target_depth(tmp_path, fill, settle_s):
+    """SLOW (5-15 s on two shared cores): ~1800 spheres of 3 mm settle in a 60 mm shell, run through
+    `mixerlab run` in a fresh process (a second Simulator in one process recompiles). The random fill
+    pours from a column about three times the bed's depth, so it falls longer before it comes to rest."""
     preset = tmp_path / "settle.toml"
     preset.write_text(
         "[shell]\nradius_m = 0.030\nheight_m = 0.060\n"
         "[impeller]\nblade_height_m = 0.006\nblade_thickness_m = 0.003\n"
         "[particles]\ndiameter_min_m = 0.00285\ndiameter_max_m = 0.00315\nbed_depth_m = 0.015\n"
-        "[protocol]\nsettle_s = 0.15\nspinup_revolutions = 0.0\nrun_s = 0.0\n")
+        f"fill = \"{fill}\"\n"
+        f"[protocol]\nsettle_s = {settle_s}\nspinup_revolutions = 0.0\nrun_s = 0.0\n")
     out = tmp_path / "settle.h5"
     env = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false")
     done = subprocess.run([sys.executable, "-m", "mixerlab.cli", "run", str(preset), "--out", str(out),
                            "--no-bed-cache"], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     run = read_run(out)
-    settled = int(np.nonzero(run.observables["stage"] == SETTLE)[0][-1])
+    settled = len(run.times) - 1  # the last frame: the run ends with the settle stage
+    assert run.times[settled] == pytest.approx(settle_s, abs=1e-4)
     depth = run.observables["bed_depth_m"][settled]
-    assert f"settled bed: depth {1e3 * depth:.2f} mm (target 15.00 mm)" in done.stderr
+    logged = re.search(r"settled bed: depth ([0-9.]+) mm \(target 15\.00 mm\)", done.stderr)
+    assert logged and float(logged.group(1)) == pytest.approx(1e3 * depth, abs=0.006)  # run file: float32
     assert abs(depth - 0.015) < 0.003  # within one diameter
     assert 0.5 < run.observables["solids_fraction"][settled] < 0.64
     assert run.observables["kinetic_energy_J"][settled] < 1e-5  # at rest: ~1e-3 of the fill's potential energy drop
