@@ -199,7 +199,7 @@ def test_settled_bed_reaches_the_target_depth(tmp_path, fill, settle_s):
     assert run.times[settled] == pytest.approx(settle_s, abs=1e-4)
     depth = run.observables["bed_depth_m"][settled]
     logged = re.search(r"settled bed: depth ([0-9.]+) mm \(target 15\.00 mm\)", done.stderr)
-    assert logged and float(logged.group(1)) == pytest.approx(1e3 * depth, abs=0.006)  # run file: float32
+    assert logged and float(logged.group(1)) == pytest.approx(1e3 * depth, abs=0.006)  # the log rounds to 0.01 mm
     assert abs(depth - 0.015) < 0.003  # within one diameter
     assert 0.5 < run.observables["solids_fraction"][settled] < 0.64
     assert run.observables["kinetic_energy_J"][settled] < 1e-5  # at rest: ~1e-3 of the fill's potential energy drop

@@ -117,8 +117,9 @@ steps through the stages below; a frame's `stage` observable is the index in
 
 - **fill**: loose, non-overlapping fill (`particles.fill`: a jittered lattice, or random sequential
   insertion into a column of the shell); the count gives the target depth at solids fraction 0.60.
-  **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller ramps linearly from rest to `impeller.rpm` over `protocol.spinup_ramp_s`, then turns at that
-  speed until it has made `protocol.spinup_revolutions` in all. **recolour**: labels by position at that
+  **settle**: impeller at rest for `protocol.settle_s`. **spinup**: the impeller ramps linearly
+  from rest to `impeller.rpm` over `protocol.spinup_ramp_s`, then turns at that speed until it has
+  made `protocol.spinup_revolutions` in all. **recolour**: labels by position at that
   instant (quadrants start at the impeller angle, so a blade lies on a boundary; 4 equal-area
   annuli; 4 equal layers of the measured bed). **run**: `protocol.run_s` more.
 - Frames at step 0, every `output.frame_interval_s` and at each stage boundary, with the
