@@ -73,17 +73,19 @@ def test_a_finished_run_is_complete_and_its_rate_comes_from_its_wall_times(finis
     assert table.returncode == 0 and f"| {out} | complete | run | 0.230 of 0.230 | 100.0 % |" in table.stdout
 
 
-def test_running_then_stopped_and_resumed_with_its_wall_time_carried_on(finished, tmp_path):
+def test_running_then_stopped_and_resumed_with_its_wall_time_carried_on(tmp_path):
     """While it runs it is 'running' (by its PID); after SIGINT 'stopped' at its checkpoint, with the
     rest of the protocol's steps at its rate still to go; resumed, its wall time goes on from there."""
     out = tmp_path / "smoke.h5"
-    proc = subprocess.Popen([*MIXERLAB, "run", SMOKE, "--out", str(out), "--quiet", "--no-bed-cache"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    longer = ["--set", "protocol.run_s=0.6"]  # about 7 s of stepping left at frame 6: the signal comes mid-run
+    proc = subprocess.Popen([*MIXERLAB, "run", SMOKE, "--out", str(out), "--quiet", "--no-bed-cache", *longer],
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while _frames(out) < 6:
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.02)
     (running,) = _status(out)
+    assert proc.poll() is None, "the run ended before the signal was sent: give it a longer protocol.run_s"
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 130
     assert running["state"] == "running" and running["detail"] == f"written by process {proc.pid}"
@@ -91,12 +93,13 @@ def test_running_then_stopped_and_resumed_with_its_wall_time_carried_on(finished
     (stopped,) = _status(out)
     meta = load_checkpoint(out.with_suffix(".ckpt.h5"))[1]
     assert stopped["state"] == "stopped" and f"t = {meta['state']['t']:.3f} s" in stopped["detail"]
-    assert 0 < stopped["percent_done"] < 100 and stopped["end_steps"] == read_run(finished[0]).steps[-1]
+    assert 0 < stopped["percent_done"] < 100
     assert stopped["remaining_s"] == pytest.approx((stopped["end_steps"] - stopped["steps"]) / stopped["steps_per_s"])
 
     kept = read_run(out)
-    assert _mixerlab("run", SMOKE, "--out", out, "--resume", "--quiet", "--no-bed-cache").returncode == 0
+    assert _mixerlab("run", SMOKE, "--out", out, "--resume", "--quiet", "--no-bed-cache", *longer).returncode == 0
     resumed = read_run(out)
+    assert stopped["end_steps"] == resumed.steps[-1]  # the end it foretold is where the run ended
     wall, n = resumed.observables["wall_s"], kept.n_frames  # SIGINT checkpoints at once: after the last frame
     np.testing.assert_array_equal(wall[:n], kept.observables["wall_s"])  # the frames up to it are kept
     assert (np.diff(wall) >= 0).all() and resumed.n_frames > n  # the resumed ones go on from its wall time
