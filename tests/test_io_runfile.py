@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from mixerlab.model.frame import Frame
+from mixerlab.io import writer as writer_module
+from mixerlab.io.lock import RunFileLocked
 from mixerlab.io.repair import rebuild_run
 from mixerlab.io.runfile import _series, count_frames, read_run, run_provenance
 from mixerlab.io.writer import RunWriter, clear_writer_flags
@@ -272,3 +274,67 @@ def test_a_run_file_nothing_can_be_read_of_fails_at_once_and_is_left_alone(tmp_p
     with pytest.raises((OSError, RuntimeError, ValueError, KeyError)):
         rebuild_run(path, after_step=100)
     assert path.read_bytes() == before and os.listdir(tmp_path) == ["run.h5"]
+
+
+POLLER = """
+import sys, time
+from mixerlab.io.runfile import read_run
+print("polling", flush=True)
+while True:
+    try:
+        read_run(sys.argv[1])
+    except (OSError, KeyError, ValueError):  # not there yet, or being replaced
+        pass
+"""
+
+HOLDER = """
+import sys, time
+from mixerlab.io.runfile import open_run_h5
+with open_run_h5(sys.argv[1]):
+    print("open", flush=True)
+    time.sleep(float(sys.argv[2]))
+"""
+
+
+def _reader(script: str, *argv) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", script, *map(str, argv)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() in ("polling", "open")
+    return proc
+
+
+def test_a_reader_polling_the_path_never_breaks_the_creation_of_a_run_file(tmp_path):
+    """HDF5 locks a file for each process that has it open, unless its writer is in SWMR mode: a new
+    run file appears only once it is whole and in SWMR mode, so `status` or the lab polling it is harmless."""
+    path = tmp_path / "run.h5"
+    poller = _reader(POLLER, path)
+    try:
+        for k in range(60):
+            write_run(path, 2, overwrite=True)
+            assert_frames(read_run(path), range(2))
+    finally:
+        poller.kill()
+        poller.wait()
+    assert [p.name for p in tmp_path.iterdir()] == ["run.h5"]  # no temporaries left
+
+
+def test_resume_waits_for_a_reader_to_close_the_file_and_refuses_in_one_line_if_it_never_does(tmp_path, monkeypatch):
+    path = tmp_path / "run.h5"
+    write_run(path, 3)
+    holder = _reader(HOLDER, path, 1.0)
+    start = time.monotonic()
+    with RunWriter.append_to(path) as w:  # it waits for the reader to let go (within READERS_WAIT_S)
+        w.write_frame(make_frame(3), {"mix_index": 0.3})
+    assert time.monotonic() - start >= 0.9 and holder.wait(timeout=10) == 0 and read_run(path).n_frames == 4
+
+    monkeypatch.setattr(writer_module, "READERS_WAIT_S", 0.5)
+    before = path.read_bytes()
+    holder = _reader(HOLDER, path, 30.0)
+    try:
+        with pytest.raises(RunFileLocked) as err:
+            RunWriter.append_to(path)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert str(err.value) == (f"'{path}' is held open by another process for over 0.5 s (a reader: mixerlab analyze, "
+                              f"the lab or a notebook); close it, then run again")
+    assert path.read_bytes() == before  # nothing changed

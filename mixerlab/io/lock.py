@@ -12,7 +12,7 @@ from pathlib import Path
 
 
 class RunFileLocked(Exception):
-    """Another live process holds the lock of the run file; the message is one line."""
+    """Another live process holds the run file (its run lock, or HDF5's file lock as a reader); one line."""
 
 
 class RunLock:

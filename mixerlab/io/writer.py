@@ -4,6 +4,8 @@ from __future__ import annotations
 import io
 import json
 import os
+import secrets
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -12,6 +14,7 @@ import numpy as np
 
 from mixerlab.model.frame import Frame
 
+from mixerlab.io.lock import RunFileLocked
 from mixerlab.io.runfile import (_BUILTIN_OBSERVABLES, _PARTICLES, _SCALAR_CHUNK, _STEP, _TIME, _VECTORS,
                                  FORMAT, FORMAT_VERSION, STOP_ATTR, _check_format, _closed_superblock, _series,
                                  count_frames)
@@ -43,14 +46,19 @@ class RunWriter:
         image = io.BytesIO()
         with h5py.File(image, "w", libver="latest") as f:
             _create_layout(f, radius, parameters, provenance, names)
-        with open(path, "wb") as fh:
-            try:
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")  # checkpoint.temporaries() finds it
+        f = None
+        try:
+            with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), "wb") as fh:
                 fh.write(image.getbuffer())
-                fh.flush()
-            except BaseException:
-                path.unlink()  # no half-written run file
-                raise
-        self._attach(*_open_for_writing(path))
+            f, n_frames = _open_for_writing(tmp)
+            os.replace(tmp, path)  # readers see it only now: whole, and in SWMR mode (no file lock held)
+        except BaseException:
+            if f is not None:
+                f.close()
+            tmp.unlink(missing_ok=True)  # no half-written run file
+            raise
+        self._attach(f, n_frames, path)
 
     @classmethod
     def append_to(cls, path: str | os.PathLike, *, after_step: int | None = None) -> RunWriter:
@@ -63,13 +71,13 @@ class RunWriter:
         path = Path(path)
         clear_writer_flags(path)
         writer = cls.__new__(cls)
-        writer._attach(*_open_for_writing(path, after_step))
+        writer._attach(*_open_for_writing(path, after_step), path)
         return writer
 
-    def _attach(self, f: h5py.File, n_frames: int) -> None:
+    def _attach(self, f: h5py.File, n_frames: int, path: Path) -> None:
         self._f = f
         self._failed = False
-        self.path = Path(f.filename)
+        self.path = path
         self.n_frames = n_frames
         self.n_particles = int(f[f"{_PARTICLES}/radius"].shape[0])
         self._particles = {name: f[f"{_PARTICLES}/{name}/value"] for name in (*_VECTORS, "label")}
@@ -132,10 +140,29 @@ class RunWriter:
         self.close()
 
 
+READERS_WAIT_S = 30.0  # how long a writer waits for other processes' readers to close a run file [s]
+
+
+def _open_read_write(path: Path, **kwargs) -> h5py.File:
+    """h5py.File(path, "r+"). A reader in another process holds HDF5's file lock while it has the file
+    open (only a writer already in SWMR mode holds none), so this waits up to READERS_WAIT_S for
+    readers to let go, then raises RunFileLocked."""
+    deadline = time.monotonic() + READERS_WAIT_S
+    while True:
+        try:
+            return h5py.File(path, "r+", libver="latest", **kwargs)
+        except BlockingIOError:
+            if time.monotonic() > deadline:
+                raise RunFileLocked(f"'{path}' is held open by another process for over {READERS_WAIT_S:g} s "
+                                    f"(a reader: mixerlab analyze, the lab or a notebook); close it, then run "
+                                    f"again") from None
+            time.sleep(0.05)
+
+
 def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.File, int]:
     """(file, frames): a run file opened for SWMR appends without a chunk cache (see the module
     docstring), cut to its complete frames with step <= after_step."""
-    f = h5py.File(path, "r+", libver="latest", rdcc_nbytes=0)
+    f = _open_read_write(path, rdcc_nbytes=0)
     try:
         _check_format(f, path)
         if STOP_ATTR in f.attrs:
@@ -155,7 +182,7 @@ def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.F
 def mark_stopped(path: str | os.PathLike, t: float, step: int, diagnosis: str) -> None:
     """Record in a closed run file that a stability guard stopped it at time t [s], step, and why
     (Run.stop); resuming it removes the record."""
-    with h5py.File(path, "r+", libver="latest") as f:
+    with _open_read_write(Path(path)) as f:
         f.attrs[STOP_ATTR] = json.dumps({"t": float(t), "step": int(step), "diagnosis": diagnosis})
 
 

@@ -149,7 +149,10 @@ steps through the stages below; a frame's `stage` observable is the index in
 - A run holds an exclusive lock on its run file (`.RUN.h5.lock`, with its PID) for its whole life;
   a second writer is refused, a dead process's lock is taken over. `--resume` rebuilds a run file
   truncated past its checkpoint from the frames it can read, and `--resume`/`--overwrite` remove
-  the run's leftover temporaries.
+  the run's leftover temporaries. A new run file appears under its name only when it is whole and
+  in SWMR mode (a hidden temporary, then a rename), so `mixerlab status`, the lab or a notebook
+  reading it as it starts do no harm. Reopening it (`--resume`, a guard stop) waits up to 30 s for
+  readers in other processes to close it (HDF5 locks a file a reader has open), then refuses.
 - Exit codes: 0 done, 1 simulation failure or a write failure (one line: the diagnosis, or the
   error and what was kept), 2 bad input or a run file locked by another process (nothing
   written), 130 (143) interrupted after a checkpoint.
