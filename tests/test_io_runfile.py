@@ -320,11 +320,11 @@ def test_a_reader_polling_the_path_never_breaks_the_creation_of_a_run_file(tmp_p
 def test_resume_waits_for_a_reader_to_close_the_file_and_refuses_in_one_line_if_it_never_does(tmp_path, monkeypatch):
     path = tmp_path / "run.h5"
     write_run(path, 3)
-    holder = _reader(HOLDER, path, 1.0)
+    holder = _reader(HOLDER, path, 2.0)
     start = time.monotonic()
     with RunWriter.append_to(path) as w:  # it waits for the reader to let go (within READERS_WAIT_S)
         w.write_frame(make_frame(3), {"mix_index": 0.3})
-    assert time.monotonic() - start >= 0.9 and holder.wait(timeout=10) == 0 and read_run(path).n_frames == 4
+    assert time.monotonic() - start >= 1.0 and holder.wait(timeout=10) == 0 and read_run(path).n_frames == 4
 
     monkeypatch.setattr(writer_module, "READERS_WAIT_S", 0.5)
     before = path.read_bytes()
