@@ -51,8 +51,8 @@ def save_checkpoint(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta
 
 
 def temporaries(path: str | os.PathLike) -> list[Path]:
-    """The hidden temporaries `.NAME.XXXXXXXX.tmp` of path (tempfile.mkstemp's, as save_checkpoint
-    makes them) that a killed writer left; not those of other files in the directory."""
+    """The hidden temporaries `.NAME.XXXXXXXX.tmp` of path (as save_checkpoint, rebuild_run and a new
+    RunWriter make them) that a killed writer left; not those of other files in the directory."""
     path = Path(path)
     pattern = re.compile(rf"\.{re.escape(path.name)}\.[a-z0-9_]+\.tmp")
     if not path.parent.is_dir():
