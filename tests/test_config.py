@@ -5,8 +5,7 @@ from pathlib import Path
 import pytest
 
 from mixerlab.report import preset_docs as presets_doc
-from mixerlab.settings.config import Config, ConfigError
-from mixerlab.settings.contact import smallest_collision_time
+from mixerlab.settings.config import Config, ConfigError, smallest_collision_time
 from mixerlab.protocol import Schedule
 from mixerlab.model.scene import Scene
 

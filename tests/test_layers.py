@@ -83,32 +83,73 @@ def test_the_readme_layout_table_matches_the_tree():
     assert rows == tree
 
 
-def test_no_import_cycle_at_module_level():
-    """Module-level imports between mixerlab modules form no cycle (imports inside functions, which
-    run later, and annotation-only imports are not counted)."""
-    modules = {}
-    for path in PACKAGE.rglob("*.py"):
-        name = "mixerlab." + path.relative_to(PACKAGE).with_suffix("").as_posix().replace("/", ".")
-        name = name.removesuffix(".__init__")
-        found = set()
-        for node in ast.parse(path.read_text()).body:  # module level only
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                found.add(node.module)
+def _modules() -> dict[str, Path]:
+    """Every module of the installed package by its name (kernels/ and app/ install as mixerlab.kernels
+    and mixerlab.app)."""
+    roots = {"mixerlab": PACKAGE, "mixerlab.kernels": PACKAGE.parent / "kernels", "mixerlab.app": PACKAGE.parent / "app"}
+    return {f"{package}.{p.relative_to(root).with_suffix('').as_posix().replace('/', '.')}".removesuffix(".__init__"): p
+            for package, root in roots.items() for p in root.rglob("*.py")}
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Each module of the package and the package's modules it names in an import: anywhere in the
+    file (in functions and under `if TYPE_CHECKING:` too) and relative imports resolved."""
+    modules = _modules()
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.stem == "__init__" else name.rpartition(".")[0]
+        named = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # from . import x, from ..y import z
+                    parts = package.split(".")
+                    base = ".".join(parts[:len(parts) - node.level + 1] + ([base] if base else []))
+                named |= {base} | {f"{base}.{a.name}" for a in node.names}
             elif isinstance(node, ast.Import):
-                found.update(a.name for a in node.names)
-        modules[name] = {m for m in found if m.startswith("mixerlab.") and m != name}
-    state: dict[str, int] = {}
+                named |= {a.name for a in node.names}
+        graph[name] = {m for m in named if m in modules and m != name}
+    return graph
 
-    def visit(module: str, trail: list[str]) -> None:
-        if state.get(module) == 1:
-            raise AssertionError("import cycle: " + " -> ".join(trail[trail.index(module):] + [module]))
-        if state.get(module) == 2 or module not in modules:
-            return
-        state[module] = 1
-        for other in sorted(modules[module]):
-            visit(other, trail + [module])
-        state[module] = 2
 
-    for module in sorted(modules):
-        visit(module, [])
-    assert len(modules) > 50
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = stack[stack.index(v):]
+            del stack[stack.index(v):]
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_cycle_finder_finds_a_circle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycle():
+    """No two modules of the package import each other, directly or round a circle: not at module
+    level, not inside functions, not for annotations only (a circle is a layering fault either way)."""
+    graph = _import_graph()
+    assert len(graph) > 80 and graph["mixerlab.engine.simulator"] >= {"mixerlab.kernels.step", "mixerlab.engine.fields"}
+    assert "mixerlab.kernels.law" in graph["mixerlab.kernels.walls"]  # a relative import, resolved
+    cycles = _cycles(graph)
+    assert not cycles, "modules that import each other (round a circle): " + "; ".join(" <-> ".join(c) for c in cycles)

@@ -17,7 +17,7 @@ import taichi as ti
 
 from mixerlab.engine import runtime
 from mixerlab.model.budget import MAX_CELLS, neighbour_slots
-from mixerlab.engine.diagnosis import diagnose, overlap_partner
+from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
 from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State
 from mixerlab.engine.readout import Readout
@@ -117,7 +117,7 @@ class Simulator(Readout):
         s.status[st.FLAGS] = 0
         s.status[st.PARTICLE] = st.NO_PARTICLE
         if worst > self.scene.overlap_limit:
-            partner = overlap_partner(self, k, s.x.to_numpy())
+            partner = overlap_partner(self._readback(), k)
             raise ConfigError(
                 f"scene: particle {int(self._ids[k])} overlaps {partner} by {100 * worst:.1f} % of the contact diameter "
                 f"at the start (limit {100 * self.scene.overlap_limit:.0f} %, overlap_limit): give a non-overlapping packing")
@@ -302,7 +302,7 @@ class Simulator(Readout):
             flags = s.status[st.FLAGS]
             clock.lap("integrate")
             if flags & st.ERRORS:
-                raise SimulationError(diagnose(self, s.status.to_numpy(), speed_limit))
+                raise SimulationError(diagnose(self._readback(), speed_limit))
             if flags & st.REBUILD_DUE:
                 s.status[st.FLAGS] = flags & ~st.REBUILD_DUE
                 self.rebuild_lists()
@@ -310,6 +310,12 @@ class Simulator(Readout):
         ti.sync()
         self._wall_seconds += time.perf_counter() - start
         self._wall_steps += n
+
+    def _readback(self) -> Readback:
+        """The state a diagnosis reads (engine/diagnosis.py), as numpy."""
+        s, b = self.state, self.list_buffer
+        return Readback(self.scene, s.status.to_numpy(), s.x.to_numpy(), s.v.to_numpy(), self._ids, s.nbr.to_numpy()[b],
+                        s.nbr_n.to_numpy()[b], self.t, self.steps, self.dt, self.t_c, self.domain, self.max_overlap())
 
     def forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Force [N] and torque [N m] on each particle (scene order) at the current state, without stepping.

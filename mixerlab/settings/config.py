@@ -23,7 +23,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from mixerlab.settings.contact import smallest_collision_time
+from mixerlab.settings.contact import collision_time
 from mixerlab.settings.errors import ConfigError
 from mixerlab.settings.presets import shipped_presets
 
@@ -274,6 +274,14 @@ ARCHES = ("cpu", "cuda", "vulkan", "metal")
 MAX_DT_FRACTION = 1.0 / 8.0
 DAMPINGS = ("dashpot", "clamped")
 FILLS = ("lattice", "random")
+
+
+def smallest_collision_time(c: "Config") -> float:
+    """t_c [s] of the lightest pair of c (two smallest spheres, or one on a wall): the time-step scale."""
+    m_min = c.particles.density_kg_m3 * math.pi / 6.0 * c.particles.diameter_min_m**3
+    pp, pw = c.material.particle_particle, c.material.particle_wall
+    return min(collision_time(pp.stiffness_n_N_m, pp.restitution, 0.5 * m_min),
+               collision_time(pw.stiffness_n_N_m, pw.restitution, m_min))
 
 
 def dt_fraction_of(c: "Config") -> float:

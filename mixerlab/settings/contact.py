@@ -1,12 +1,8 @@
-"""The contact law's time scales from its settings: the damping ratio that gives a restitution, the
-collision time t_c [s], and t_c of the lightest pair of a Config (the time-step scale)."""
+"""The contact law's time scales from its settings: the damping ratio that gives a restitution and
+the collision time t_c [s] (Config's smallest_collision_time builds the time-step scale on it)."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from mixerlab.settings.config import Config
 
 
 def damping_ratio(restitution: float, damping: str = "dashpot") -> float:
@@ -45,10 +41,3 @@ def collision_time(k_n: float, restitution: float, m_eff: float) -> float:
     c = 2.0 * damping_ratio(restitution) * math.sqrt(m_eff * k_n)
     return math.pi / math.sqrt(k_n / m_eff - (c / (2.0 * m_eff)) ** 2)
 
-
-def smallest_collision_time(c: "Config") -> float:
-    """t_c [s] of the lightest pair (two smallest spheres, or one on a wall)."""
-    m_min = c.particles.density_kg_m3 * math.pi / 6.0 * c.particles.diameter_min_m**3
-    pp, pw = c.material.particle_particle, c.material.particle_wall
-    return min(collision_time(pp.stiffness_n_N_m, pp.restitution, 0.5 * m_min),
-               collision_time(pw.stiffness_n_N_m, pw.restitution, m_min))
