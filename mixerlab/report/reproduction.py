@@ -10,7 +10,10 @@ import base64
 import html
 import json
 import math
+import mimetypes
 from pathlib import Path
+
+from markdown_it import MarkdownIt
 
 from mixerlab.report.figures import run_figures, table1_figure
 from mixerlab.report.measures import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis, analyze_run
@@ -79,48 +82,35 @@ def write_report(analyses: list[RunAnalysis], out: Path, title: str) -> tuple[Pa
     lines += ["", f"![Table 1]({table.name})", ""]
     for a in analyses:
         lines += _section(a, run_figures(a, out))
-    md = out / "report.md"
-    md.write_text("\n".join(lines))
+    md, text = out / "report.md", "\n".join(lines)
+    md.write_text(text)
     summary = out / "summary.json"
     summary.write_text(json.dumps([a.summary() for a in analyses], indent=2, default=float))
     page = out / "report.html"
-    page.write_text(_html(lines, out, title))
+    page.write_text(markdown_page(text, out, title))
     return md, page, summary
 
 
-def _html(lines: list[str], out: Path, title: str) -> str:
-    """A self-contained page: the Markdown lines with tables and images inlined (PNG as base64)."""
-    body, in_table = [], False
-    for line in lines:
-        if line.startswith("|"):
-            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
-            if set("".join(cells)) <= set("-"):
-                continue
-            body.append(("<table>" if not in_table else "") + "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-            in_table = True
-            continue
-        if in_table:
-            body.append("</table>")
-            in_table = False
-        if line.startswith("!["):
-            name = line[line.rindex("](") + 2:-1]
-            data = base64.b64encode((out / name).read_bytes()).decode()
-            body.append(f'<p><img alt="{html.escape(name)}" src="data:image/png;base64,{data}"></p>')
-        elif line.startswith("## "):
-            body.append(f"<h2>{html.escape(line[3:])}</h2>")
-        elif line.startswith("# "):
-            body.append(f"<h1>{html.escape(line[2:])}</h1>")
-        elif line.startswith("**"):
-            bold, rest = line[2:].split("**", 1)
-            body.append(f"<p class='warning'><strong>{html.escape(bold)}</strong>{html.escape(rest)}</p>")
-        elif line.startswith("- "):
-            body.append(f"<li>{html.escape(line[2:])}</li>")
-        elif line:
-            body.append(f"<p>{html.escape(line)}</p>")
-    if in_table:
-        body.append("</table>")
-    style = "body{font-family:sans-serif;max-width:1100px;margin:auto}td{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}.warning{color:#b00}"
-    return f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{style}</style></head><body>{''.join(body)}</body></html>"
+def markdown_page(text: str, folder: Path, title: str) -> str:
+    """A self-contained HTML page of the Markdown text (CommonMark with tables, by markdown-it-py; raw
+    HTML in it is escaped): each image it names in folder is inlined as a data URL, and a paragraph
+    that opens in bold (the INCOMPLETE warning) is red."""
+    md = MarkdownIt("commonmark", {"html": False}).enable("table")
+    tokens = md.parse(text)
+    for i, token in enumerate(tokens):
+        if token.type == "paragraph_open":
+            first = next((c for c in tokens[i + 1].children or [] if c.type != "text" or c.content), None)
+            if first is not None and first.type == "strong_open":
+                token.attrSet("class", "warning")
+        for child in token.children or []:
+            src = child.attrGet("src") if child.type == "image" else None
+            if src and (folder / src).is_file():
+                kind = mimetypes.guess_type(src)[0] or "application/octet-stream"
+                child.attrSet("src", f"data:{kind};base64,{base64.b64encode((folder / src).read_bytes()).decode()}")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
+             "td,th{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}.warning{color:#b00}")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{style}</style></head><body>{md.renderer.render(tokens, md.options, {})}</body></html>")
 
 
 def analyze(run_path: Path, out: Path, cell_diameters: float = 3.5) -> dict:
