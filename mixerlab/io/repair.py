@@ -1,11 +1,12 @@
-"""Run files no process writes any more: rebuilt from their readable frames (rebuild_run), or their
-writer flags cleared, read through _StoppedFile without SWMR when HDF5 will not reopen them."""
+"""Run files no process writes any more, which HDF5 will not reopen for writing: rebuilt from their
+readable frames (rebuild_run), read as h5clear opens a file (runfile.stopped_fapl), without SWMR."""
 from __future__ import annotations
 
 import json
 import os
 import shutil
 import tempfile
+from contextlib import ExitStack
 from pathlib import Path
 
 import h5py
@@ -26,8 +27,9 @@ def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
     with nothing written, if not even the first frame can be read; OSError if the copy cannot be written.
     """
     path = Path(path)
-    with _open_stopped(path) as (f, size):
+    with ExitStack() as stack:
         try:
+            f, size = stack.enter_context(_open_stopped(path))
             n, radius = count_frames(f), f[f"{_PARTICLES}/radius"][:]
             header = {"parameters": json.loads(f["parameters"].attrs["config_json"]),
                       "provenance": json.loads(f.attrs["provenance_json"]),

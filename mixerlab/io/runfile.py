@@ -26,12 +26,12 @@ Write failures (disk full, file-size limit) raise OSError or RuntimeError and le
 up to the last complete frame. The layout is built in memory and written as one plain file, and
 frames are written without a chunk cache, so HDF5 never holds data it cannot write (that crashes it
 when it closes the file, at exit at the latest). A file no process writes any more, but which HDF5
-will not reopen for writing (e.g. "truncated file" after a full disk), is read through
-_StoppedFile, without SWMR: run_provenance() and rebuild_run().
+will not reopen for writing (e.g. "truncated file" after a full disk), is read as h5clear opens one
+(stopped_fapl), without SWMR: run_provenance() and rebuild_run().
 """
 from __future__ import annotations
 
-import io
+import ctypes
 import json
 import os
 from collections.abc import Iterator
@@ -42,6 +42,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from h5py._objects import phil  # h5py's lock around every HDF5 call
 
 from mixerlab.model.frame import Frame
 
@@ -53,7 +54,6 @@ _TIME = f"{_PARTICLES}/position/time"
 _VECTORS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-1"}
 _BUILTIN_OBSERVABLES = {"impeller_angle": "rad", "rpm": "rev min-1"}
 _SCALAR_CHUNK = 1024
-_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 STOP_ATTR = "stop_json"
 
 
@@ -195,106 +195,49 @@ def _check_format(f: h5py.File, path) -> None:
 
 @contextmanager
 def _open_stopped(path: Path) -> Iterator[tuple[h5py.File, int]]:
-    """(file, bytes really in it): a run file opened read-only through a _StoppedFile."""
-    with _StoppedFile(path) as view, h5py.File(view, "r") as f:
+    """(file, bytes really in it): a run file no process writes, opened read-only as h5clear opens one
+    (stopped_fapl: its writer flags and a truncation ignored), without SWMR."""
+    size = path.stat().st_size
+    with open_stopped_h5(path, h5py.h5f.ACC_RDONLY, stopped_fapl(skip_eof_check=True)) as f:
         _check_format(f, path)
-        yield f, view.size
+        yield f, size
 
 
-class _StoppedFile(io.RawIOBase):
-    """A read-only view of a file no process writes, as HDF5 expects a closed one: the writer flags
-    cleared, and the bytes a truncation cut off read as zeros up to the end the superblock records.
-    HDF5 opens it without SWMR, so damaged metadata fails at once (an SWMR reader retries for hours)."""
-
-    def __init__(self, path: Path):
-        self._fh = open(path, "rb")
-        try:
-            self.size = os.fstat(self._fh.fileno()).st_size
-            self._head, eof = _closed_superblock(self._fh, path)
-        except BaseException:
-            self._fh.close()
-            raise
-        self._end, self._pos = max(self.size, eof), 0
-
-    def readable(self) -> bool:
-        return True
-
-    def seekable(self) -> bool:
-        return True
-
-    def tell(self) -> int:
-        return self._pos
-
-    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
-        self._pos = offset + (0, self._pos, self._end)[whence]
-        return self._pos
-
-    def readinto(self, buffer) -> int:
-        view = memoryview(buffer).cast("B")[: max(0, self._end - self._pos)]
-        self._fh.seek(self._pos)
-        got = self._fh.readinto(view)
-        view[got:] = bytes(len(view) - got)  # past the real end of the file
-        head = self._head[self._pos:self._pos + len(view)]
-        view[:len(head)] = head
-        self._pos += len(view)
-        return len(view)
-
-    def close(self) -> None:
-        self._fh.close()
-        super().close()
+def open_stopped_h5(path: Path, flags: int, fapl: h5py.h5p.PropFAID) -> h5py.File:
+    """h5py.File of h5py.h5f.open(path, flags, fapl); ValueError if path is a file but not an HDF5 one."""
+    try:
+        return h5py.File(h5py.h5f.open(os.fsencode(path), flags, fapl=fapl))
+    except OSError:
+        if path.is_file() and not h5py.is_hdf5(path):
+            raise ValueError(f"{path} is not an HDF5 file") from None
+        raise
 
 
-def _closed_superblock(fh, path) -> tuple[bytes, int]:
-    """(the superblock through its checksum with the writer flags cleared, the end-of-file address it
-    records); (b"", 0) for versions 0 and 1, which have neither. ValueError if it is not HDF5's."""
-    fh.seek(0)
-    head = fh.read(12)
-    if head[:8] != _SIGNATURE:
-        raise ValueError(f"{path} is not an HDF5 file (no superblock at offset 0)")
-    if head[8] not in (2, 3):
-        return b"", 0
-    size = head[9]  # of an address; base, extension, EOF and root addresses follow, then the checksum
-    block = bytearray(head + fh.read(4 * size))
-    if len(block) < 12 + 4 * size or _lookup3(bytes(block)) != int.from_bytes(fh.read(4), "little"):
-        raise ValueError(f"{path}: superblock checksum mismatch")
-    block[11] = 0
-    base, eof = (int.from_bytes(block[12 + k * size:12 + (k + 1) * size], "little") for k in (0, 2))
-    return bytes(block) + _lookup3(bytes(block)).to_bytes(4, "little"), base + eof
+_H5Pset = ctypes.CDLL(h5py.h5p.__file__).H5Pset  # resolved in h5py.h5p's own libhdf5
+_H5Pset.argtypes, _H5Pset.restype = [ctypes.c_int64, ctypes.c_char_p, ctypes.c_void_p], ctypes.c_int
 
 
-def _lookup3(data: bytes, initval: int = 0) -> int:
-    """Bob Jenkins' lookup3 hashlittle, the checksum HDF5 uses for superblock v2/3."""
-    mask = 0xFFFFFFFF
+def stopped_fapl(*, skip_eof_check: bool = False, rdcc_nbytes: int | None = None) -> h5py.h5p.PropFAID:
+    """A file access property list (HDF5's latest format; rdcc_nbytes of chunk cache if given) that opens
+    a file as HDF5's own h5clear tool does. Its "open for (SWMR) write" superblock flags, which a killed
+    writer leaves and without which HDF5 refuses any open but an SWMR reader's, are ignored: a read-only
+    open leaves them in the file, a read-write one clears them when it closes (``h5clear -s``). With
+    skip_eof_check, a file shorter than the end its superblock records (truncated by a full disk) opens
+    too, and reads as zeros past its real end (HDF5's sec2 driver).
 
-    def rot(x: int, k: int) -> int:
-        return ((x << k) | (x >> (32 - k))) & mask
-
-    length = len(data)
-    a = b = c = (0xDEADBEEF + length + initval) & mask
-    i = 0
-    while length - i > 12:
-        a = (a + int.from_bytes(data[i:i + 4], "little")) & mask
-        b = (b + int.from_bytes(data[i + 4:i + 8], "little")) & mask
-        c = (c + int.from_bytes(data[i + 8:i + 12], "little")) & mask
-        for r1, r2, r3 in ((4, 6, 8), (16, 19, 4)):  # mix()
-            a = ((a - c) & mask) ^ rot(c, r1)
-            c = (c + b) & mask
-            b = ((b - a) & mask) ^ rot(a, r2)
-            a = (a + c) & mask
-            c = ((c - b) & mask) ^ rot(b, r3)
-            b = (b + a) & mask
-        i += 12
-    if length == i:
-        return c
-    tail = data[i:] + bytes(12 - (length - i))
-    a = (a + int.from_bytes(tail[0:4], "little")) & mask
-    b = (b + int.from_bytes(tail[4:8], "little")) & mask
-    c = (c + int.from_bytes(tail[8:12], "little")) & mask
-    c = ((c ^ b) - rot(b, 14)) & mask  # final()
-    a = ((a ^ c) - rot(c, 11)) & mask
-    b = ((b ^ a) - rot(a, 25)) & mask
-    c = ((c ^ b) - rot(b, 16)) & mask
-    a = ((a ^ c) - rot(c, 4)) & mask
-    b = ((b ^ a) - rot(a, 14)) & mask
-    c = ((c ^ b) - rot(b, 24)) & mask
-    return c
+    What h5py lacks: these are the file access properties "clear_status_flags" and "skip_eof_check",
+    which HDF5 (since 1.10) defines for h5clear and sets only through its generic H5Pset; h5py wraps the
+    typed H5Pset_* calls only, and exposes neither the flags nor a way to clear them. So H5Pset is
+    called here through ctypes, in the libhdf5 that h5py loaded (under h5py's lock on HDF5)."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+    if rdcc_nbytes is not None:
+        cache = list(fapl.get_cache())
+        cache[2] = rdcc_nbytes
+        fapl.set_cache(*cache)
+    for name, on in ((b"clear_status_flags", True), (b"skip_eof_check", skip_eof_check)):
+        with phil:
+            done = _H5Pset(fapl.id, name, ctypes.byref(ctypes.c_bool(on)))
+        if done < 0:
+            raise RuntimeError(f"this HDF5 ({h5py.version.hdf5_version}) has no file access property {name.decode()}")
+    return fapl

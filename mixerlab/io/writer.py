@@ -16,8 +16,8 @@ from mixerlab.model.frame import Frame
 
 from mixerlab.io.lock import RunFileLocked
 from mixerlab.io.runfile import (_BUILTIN_OBSERVABLES, _PARTICLES, _SCALAR_CHUNK, _STEP, _TIME, _VECTORS,
-                                 FORMAT, FORMAT_VERSION, STOP_ATTR, _check_format, _closed_superblock, _series,
-                                 count_frames)
+                                 FORMAT, FORMAT_VERSION, STOP_ATTR, _check_format, _series, count_frames,
+                                 open_stopped_h5, stopped_fapl)
 
 
 class RunWriter:
@@ -69,9 +69,8 @@ class RunWriter:
         No other process may be writing the file.
         """
         path = Path(path)
-        clear_writer_flags(path)
         writer = cls.__new__(cls)
-        writer._attach(*_open_for_writing(path, after_step), path)
+        writer._attach(*_open_for_writing(path, after_step, stopped=True), path)
         return writer
 
     def _attach(self, f: h5py.File, n_frames: int, path: Path) -> None:
@@ -143,14 +142,17 @@ class RunWriter:
 READERS_WAIT_S = 30.0  # how long a writer waits for other processes' readers to close a run file [s]
 
 
-def _open_read_write(path: Path, **kwargs) -> h5py.File:
-    """h5py.File(path, "r+"). A reader in another process holds HDF5's file lock while it has the file
-    open (only a writer already in SWMR mode holds none), so this waits up to READERS_WAIT_S for
-    readers to let go, then raises RunFileLocked."""
+def _open_read_write(path: Path, *, stopped: bool = False, rdcc_nbytes: int | None = None) -> h5py.File:
+    """h5py.File(path, "r+"), with rdcc_nbytes of chunk cache if given, and if stopped with the writer
+    flags a killed writer left cleared (stopped_fapl). A reader in another process holds HDF5's file
+    lock while it has the file open (only a writer already in SWMR mode holds none), so this waits up
+    to READERS_WAIT_S for readers to let go, then raises RunFileLocked."""
     deadline = time.monotonic() + READERS_WAIT_S
     while True:
         try:
-            return h5py.File(path, "r+", libver="latest", **kwargs)
+            if stopped:
+                return open_stopped_h5(path, h5py.h5f.ACC_RDWR, stopped_fapl(rdcc_nbytes=rdcc_nbytes))
+            return h5py.File(path, "r+", libver="latest", rdcc_nbytes=rdcc_nbytes)
         except BlockingIOError:
             if time.monotonic() > deadline:
                 raise RunFileLocked(f"'{path}' is held open by another process for over {READERS_WAIT_S:g} s "
@@ -159,10 +161,10 @@ def _open_read_write(path: Path, **kwargs) -> h5py.File:
             time.sleep(0.05)
 
 
-def _open_for_writing(path: Path, after_step: int | None = None) -> tuple[h5py.File, int]:
+def _open_for_writing(path: Path, after_step: int | None = None, stopped: bool = False) -> tuple[h5py.File, int]:
     """(file, frames): a run file opened for SWMR appends without a chunk cache (see the module
-    docstring), cut to its complete frames with step <= after_step."""
-    f = _open_read_write(path, rdcc_nbytes=0)
+    docstring), cut to its complete frames with step <= after_step; stopped: as _open_read_write."""
+    f = _open_read_write(path, stopped=stopped, rdcc_nbytes=0)
     try:
         _check_format(f, path)
         if STOP_ATTR in f.attrs:
@@ -259,19 +261,11 @@ def _json_default(obj):
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def clear_writer_flags(path: str | os.PathLike) -> bool:
-    """Clear the 'open for (SWMR) write' superblock flags a killed writer leaves (like ``h5clear -s``).
+def clear_writer_flags(path: str | os.PathLike) -> None:
+    """Clear the 'open for (SWMR) write' superblock flags a killed writer leaves, as ``h5clear -s`` does
+    (stopped_fapl); RunWriter.append_to does it itself.
 
     Until then plain HDF5 opens (h5py.File(path), HDFView) refuse the file; SWMR readers such as
-    read_run do not need this. Only call it when no writer is alive. Returns True if flags were set.
+    read_run do not need this. Only call it when no writer is alive.
     """
-    with open(path, "r+b") as fh:
-        block, _ = _closed_superblock(fh, path)
-        fh.seek(0)
-        if fh.read(len(block)) == block:
-            return False
-        fh.seek(0)
-        fh.write(block)
-        fh.flush()
-        os.fsync(fh.fileno())
-    return True
+    _open_read_write(Path(path), stopped=True).close()
