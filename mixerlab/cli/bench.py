@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from mixerlab.cli.subcommand import Subcommand
+from mixerlab.cli.sweep import require_dask
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def handler(args: argparse.Namespace) -> int:
     from mixerlab.studies.accuracy import command
 
+    require_dask()  # it runs sweeps
     return command(args)
 
 

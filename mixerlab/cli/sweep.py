@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from mixerlab.cli.subcommand import Subcommand
+from mixerlab.settings.errors import UsageError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -12,9 +13,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add(p)
 
 
+def require_dask() -> None:
+    """UsageError (one line, exit 2) naming what to install when Dask, the extra `mixerlab[sweep]`, is missing."""
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        raise UsageError("needs Dask: pip install 'mixerlab[sweep]'") from None
+
+
 def handler(args: argparse.Namespace) -> int:
     from mixerlab.studies.sweep import command
 
+    require_dask()
     return command(args)
 
 
