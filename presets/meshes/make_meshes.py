@@ -8,8 +8,13 @@ pitched-3.stl: three blades inclined 45 degrees on a hub, for a shell of radius 
     python presets/meshes/make_meshes.py [--out DIR]    (default: this folder)
 """
 import argparse
-import tomllib
+import sys
 from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: tomllib's original, a dependency of MixerLab there
+    import tomli as tomllib
 
 from mixerlab.model.mesh import blade_mesh, pitched_mesh
 
