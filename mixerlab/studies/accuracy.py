@@ -233,16 +233,18 @@ def _magnitude(row: dict) -> tuple[float, float, float] | None:
 
 def pareto(p: Points, path: Path) -> None:
     """Wall time a job against |% mixed - reference|, with the 95 % intervals, a panel per impeller and
-    colouring, a colour per factor; the references sit at 0 (open markers)."""
+    colouring, a colour per factor; the references sit at 0 (open markers). A Figure of its own, drawn
+    by Agg: neither pyplot nor the caller's matplotlib backend is touched."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
     from matplotlib.ticker import ScalarFormatter
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5), sharex=True)
-    colours = dict(zip(dict.fromkeys(f for f, _, _ in p.settings()), plt.get_cmap("tab10").colors))
+    fig = Figure(figsize=(10, 7.5))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2, sharex=True)
+    colours = dict(zip(dict.fromkeys(f for f, _, _ in p.settings()), matplotlib.colormaps["tab10"].colors))
     for ax, (impeller, colouring) in zip(axes.flat, MIXED):
         for factor, point, reference in p.settings():
             wall, mixed = p.get(factor, impeller, point, "wall_s"), p.get(factor, impeller, point, _mixed(colouring))
@@ -268,7 +270,6 @@ def pareto(p: Points, path: Path) -> None:
                title="factor (open markers at 0: its reference; dashed: 2 points)", title_fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # ----- the command -------------------------------------------------------------------------------

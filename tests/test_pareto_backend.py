@@ -1,0 +1,36 @@
+"""`bench accuracy`'s Pareto plot is drawn on a Figure of its own: the caller's matplotlib backend and
+pyplot's figures are left as they were."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SCRIPT = """
+import sys
+from pathlib import Path
+import matplotlib
+matplotlib.use("svg")  # the caller's choice
+import matplotlib.pyplot as plt
+from mixerlab.studies.accuracy import Points, Study, pareto
+from mixerlab.studies.sweep_file import load_sweep, points
+
+sweep = load_sweep("smoke-dt")
+rows = []
+for k, point in enumerate(points(sweep)):
+    for measure, mean in (("wall_s", 10.0 + k), ("final_percent_mixed.quadrants", 50.0 + k)):
+        rows.append({**point, "measure": measure, "mean": mean, "ci95_low": mean - 1, "ci95_high": mean + 1,
+                     "diff": float(k), "diff_ci95_low": k - 0.5, "diff_ci95_high": k + 0.5})
+pareto(Points([(Study("dt", "blade", sweep, Path(".")), rows)]), Path(sys.argv[1]))
+print(matplotlib.get_backend(), plt.get_fignums())
+"""
+
+
+def test_pareto_leaves_the_callers_backend_and_pyplot_alone(tmp_path):
+    png = tmp_path / "pareto.png"
+    done = subprocess.run([sys.executable, "-c", SCRIPT, str(png)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120, env={k: v for k, v in os.environ.items() if k != "MPLBACKEND"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[0] == "svg []"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
