@@ -28,7 +28,7 @@ from mixerlab import Scene, Simulator
 from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
 from mixerlab.io import load_checkpoint, save_checkpoint
 from mixerlab.model.geometry import Blade, MeshImpeller
-from mixerlab.model.mesh import ImpellerMesh, blade_mesh
+from mixerlab.model.mesh import ImpellerMesh
 
 CACHE = Path(__file__).resolve().parent.parent / ".cache" / "bench"
 DT = 9e-6
@@ -56,8 +56,7 @@ def settled_state(scene: Scene, settle_s: float, threads: int) -> tuple[dict, di
 
 def mesh_of(blade: Blade) -> MeshImpeller:
     """The same blade as a closed triangle mesh (12 triangles a plate)."""
-    tm = blade_mesh(blade.arms, blade.tip_radius, blade.height, blade.thickness, blade.floor_clearance)
-    return MeshImpeller(ImpellerMesh.from_trimesh(tm), "blade_mesh")
+    return MeshImpeller(ImpellerMesh.from_trimesh(blade.mesh()), "Blade.mesh")
 
 
 def variants(scene: Scene) -> dict[str, Scene]:

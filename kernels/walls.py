@@ -2,8 +2,9 @@
 closest points), and a mesh impeller (kernels/mesh.py). The impeller turns at `spin` [rad/s] about +z; a wall point q
 moves at spin * (-q_y, q_x, 0). Wall contacts use the contact law with m_eff = m and keep their
 own tangential spring per wall slot in s.xi_wall (N, W, 3): slot 0 floor, 1 shell, 2 lid (plane
-z = lid_height), 3 + k blade plate k (none without a blade), at the angles of model.geometry.Blade. Which walls exist, m.walls
-(WallKinds), is compiled in; where they are, m.wall[None], is read at run time.
+z = lid_height), 3 + k blade plate k (none without a blade). Which walls exist, m.walls (WallKinds, with the
+plates' angles), is compiled in; where they are, m.wall[None] and the plate's box m.blade_lo[None]..m.blade_hi[None]
+(model.geometry.Blade.box), is read at run time.
 """
 import math
 from dataclasses import dataclass
@@ -16,11 +17,9 @@ from .mesh import mesh_sum
 NONE, BLADE, DISC, MESH = 0, 1, 2, 3
 
 
-# where the walls are [m], entries of the vector m.wall[None]: shell radius, lid height, disc
-# radius, and the blade plate box BLADE_LO..BLADE_TIP along its axis, +-BLADE_HALF_THICK across,
-# BLADE_Z0..BLADE_Z1 high
-SHELL_RADIUS, LID_HEIGHT, DISC_RADIUS, BLADE_LO, BLADE_TIP, BLADE_HALF_THICK, BLADE_Z0, BLADE_Z1 = range(8)
-WALL_SIZE = 8
+# where the walls are [m], entries of the vector m.wall[None]: shell radius, lid height, disc radius
+SHELL_RADIUS, LID_HEIGHT, DISC_RADIUS = range(3)
+WALL_SIZE = 3
 
 
 @dataclass(frozen=True)
@@ -39,17 +38,15 @@ class WallKinds:
 
 
 @ti.func
-def blade_contact(p, r, c, s, lo, tip, half_thick, z0, z1):
+def blade_contact(p, r, c, s, box_lo, box_hi):
     """Closest point of one blade plate to a sphere (centre p, radius r) in world coordinates.
 
-    The plate spans `lo..tip` along its axis, at the angle of cosine c and sine s, +-half_thick
-    across it, z0..z1 in height.
+    The plate is the box box_lo..box_hi [m] in its own frame (along its axis, across it, height:
+    model.geometry.Blade.box), turned about +z to the angle of cosine c and sine s.
     Returns (overlap [m], unit normal from the plate to the sphere, contact point on the plate).
     A centre inside the plate is pushed out through the nearest face.
     """
     q = ti.Vector([p[0] * c + p[1] * s, -p[0] * s + p[1] * c, p[2]])  # plate frame
-    box_lo = ti.Vector([lo, -half_thick, z0])
-    box_hi = ti.Vector([tip, half_thick, z1])
     closest = ti.min(ti.max(q, box_lo), box_hi)
     d = q - closest
     dist2 = d.norm_sqr()
@@ -130,8 +127,7 @@ def wall_sum(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
                 phi = ti.static(m.walls.plate_angles[slot - 3])
                 c = cos_a * ti.static(math.cos(phi)) - sin_a * ti.static(math.sin(phi))
                 sn = sin_a * ti.static(math.cos(phi)) + cos_a * ti.static(math.sin(phi))
-                delta, n, point = blade_contact(p, r, c, sn, geo[BLADE_LO], geo[BLADE_TIP], geo[BLADE_HALF_THICK],
-                                                geo[BLADE_Z0], geo[BLADE_Z1])
+                delta, n, point = blade_contact(p, r, c, sn, m.blade_lo[None], m.blade_hi[None])
                 wall_v = spin * ti.Vector([-point[1], point[0], 0.0])
                 arm = ti.Vector([point[0], point[1]])
             if delta > 0:

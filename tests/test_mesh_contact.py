@@ -26,7 +26,7 @@ R = 0.00075
 ROOT_M = math.sqrt(2500.0 * 4.0 / 3.0 * math.pi * R ** 3)
 K_N, K_T, MU, DT = 1000.0, 1000.0 * 2.0 / 7.0, 0.4, 1e-5
 B_N, B_T = 2 * 0.3 * math.sqrt(K_N), 2 * 0.3 * math.sqrt(K_T)
-PLATE = (0.004, 0.05, 0.0025, 0.001, 0.021)  # lo, tip, half thickness, z0, z1 [m], as in kernels/walls.py
+PLATE_LO, PLATE_HI = (0.004, -0.0025, 0.001), (0.05, 0.0025, 0.021)  # a plate's box (along, across, height) [m]
 FAR = 10.0  # [m] parks unused probe particles away from every surface
 REL = 1e-4  # see the module docstring
 
@@ -61,9 +61,9 @@ def _mesh_kernel(p: ti.template(), mesh: ti.template(), hist: ti.template(), spi
 
 @ti.kernel
 def _plate_kernel(p: ti.template(), spin: float, cos_a: float, sin_a: float):
-    """wall_sum's blade-plate slot for plate PLATE at angle a, with a fresh spring."""
+    """wall_sum's blade-plate slot for the plate PLATE_LO..PLATE_HI at angle a, with a fresh spring."""
     for i in range(N):
-        delta, n, q = blade_contact(p.x[i], R, cos_a, sin_a, PLATE[0], PLATE[1], PLATE[2], PLATE[3], PLATE[4])
+        delta, n, q = blade_contact(p.x[i], R, cos_a, sin_a, ti.Vector(PLATE_LO), ti.Vector(PLATE_HI))
         f = ti.Vector([0.0, 0.0, 0.0])
         wall_v = spin * ti.Vector([-q[1], q[0], 0.0])
         if delta > 0:
@@ -111,7 +111,7 @@ def fields(tm, margin=2 * R, cell=None):
     return MeshModel(mesh, build_grid(mesh, margin, cell), ti.f32)
 
 
-LO, HI = np.array([PLATE[0], -PLATE[2], PLATE[3]]), np.array([PLATE[1], PLATE[2], PLATE[4]])
+LO, HI = np.array(PLATE_LO), np.array(PLATE_HI)
 
 
 @pytest.fixture(scope="module")
@@ -163,8 +163,8 @@ def test_mesh_plate_equals_analytic_plate(rt, plate):
         ref, got = rt.plate(x, v, omega, spin=10.5, angle=angle), rt.mesh(x, mesh, v, omega, spin=10.5, angle=angle)
         assert np.allclose(got["force"], ref["force"], rtol=0, atol=f_tol)
         assert np.allclose(got["torque"], ref["torque"], rtol=0, atol=f_tol * R)
-        assert np.allclose(got["power"], ref["power"], rtol=0, atol=f_tol * 10.5 * PLATE[1])
-        assert np.allclose(got["moment"], ref["moment"], rtol=0, atol=f_tol * PLATE[1])
+        assert np.allclose(got["power"], ref["power"], rtol=0, atol=f_tol * 10.5 * PLATE_HI[0])
+        assert np.allclose(got["moment"], ref["moment"], rtol=0, atol=f_tol * PLATE_HI[0])
 
 
 def test_centre_deep_inside_or_on_the_surface_gives_no_nan(rt, plate):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from mixerlab.model.mesh import (ImpellerMesh, MeshError, blade_mesh, box_mesh, build_grid, load_mesh,
-                                 pitched_mesh)
+from mixerlab.model.geometry import Blade
+from mixerlab.model.mesh import ImpellerMesh, MeshError, box_mesh, build_grid, load_mesh, pitched_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT / "presets" / "meshes"
@@ -62,7 +62,7 @@ def test_loader_errors_name_the_setting(tmp_path):
 
 @pytest.mark.parametrize("make, parts", [
     (lambda: box_mesh((0, 0, 0), (0.01, 0.02, 0.03)), [12]),
-    *[(lambda arms=arms: blade_mesh(arms, 0.068, 0.02, 0.005, 0.001), [12] * plates)
+    *[(lambda arms=arms: Blade(arms, 0.068, 0.02, 0.005, 0.001).mesh(), [12] * plates)
       for arms, plates in ((1, 1), (2, 1), (3, 3), (4, 2))],
     (lambda: pitched_mesh(**PITCHED), [128, 12, 12, 12])])  # a 32-sided hub, then the blades
 def test_generated_meshes_are_closed_components(make, parts):
@@ -78,10 +78,10 @@ def test_generated_meshes_are_closed_components(make, parts):
 
 def test_blade_and_pitched_dimensions():
     """The blade's plates are the analytic boxes; the pitched blades reach tip_radius and lean 45 degrees."""
-    two = ImpellerMesh.from_trimesh(blade_mesh(2, 0.068, 0.02, 0.005, 0.001))
+    two = ImpellerMesh.from_trimesh(Blade(2, 0.068, 0.02, 0.005, 0.001).mesh())
     assert two.vertices.min(axis=0) == pytest.approx([-0.068, -0.0025, 0.001], abs=1e-15)
     assert two.vertices.max(axis=0) == pytest.approx([0.068, 0.0025, 0.021], abs=1e-15)
-    three = ImpellerMesh.from_trimesh(blade_mesh(3, 0.068, 0.02, 0.005, 0.0))
+    three = ImpellerMesh.from_trimesh(Blade(3, 0.068, 0.02, 0.005, 0.0).mesh())
     assert np.hypot(three.vertices[:, 0], three.vertices[:, 1]).max() == pytest.approx(np.hypot(0.068, 0.0025), rel=1e-12)
     tm = pitched_mesh(**PITCHED)
     x = tm.vertices

@@ -22,7 +22,7 @@ import pytest
 from mixerlab import Blade, Scene, Shell, Simulator
 from mixerlab.io import read_run
 from mixerlab.model.geometry import MeshImpeller
-from mixerlab.model.mesh import ImpellerMesh, blade_mesh
+from mixerlab.model.mesh import ImpellerMesh
 from mixerlab.settings.config import Config
 
 R = 0.00075
@@ -32,8 +32,7 @@ BLADE = Blade(arms=4, tip_radius=0.03, height=0.012, thickness=0.004, floor_clea
 
 
 def as_mesh(blade: Blade) -> MeshImpeller:
-    tm = blade_mesh(blade.arms, blade.tip_radius, blade.height, blade.thickness, blade.floor_clearance)
-    return MeshImpeller(ImpellerMesh.from_trimesh(tm), "blade_mesh")
+    return MeshImpeller(ImpellerMesh.from_trimesh(blade.mesh()), "Blade.mesh")
 
 
 def probes(angle: float) -> np.ndarray:
@@ -155,7 +154,7 @@ def test_the_sweep_finds_no_difference_between_the_mesh_and_the_analytic_blade(t
     config = Config.from_toml(ROOT / "presets" / "smoke.toml")
     blade = Scene.from_config(config).impeller
     stl = tmp_path / "smoke-blade.stl"
-    blade_mesh(blade.arms, blade.tip_radius, blade.height, blade.thickness, blade.floor_clearance).export(stl)
+    blade.mesh().export(stl)
     sweep_file = tmp_path / "smoke-mesh.toml"
     sweep_file.write_text(f'base = "smoke"\nseeds = 2\nreference = {{ "impeller.type" = "blade" }}\n'
                           f'[set]\n"impeller.mesh_path" = "{stl}"\n[axes]\n"impeller.type" = ["blade", "mesh"]\n')
@@ -177,10 +176,10 @@ def test_another_mesh_file_at_the_same_path_is_another_run_and_another_bed(tmp_p
     from mixerlab.io.provenance import run_fingerprint
 
     stl = tmp_path / "m.stl"
-    blade_mesh(2, 0.03, 0.01, 0.004, 0.0).export(stl)
+    Blade(2, 0.03, 0.01, 0.004, 0.0).mesh().export(stl)
     config = Config.from_toml(ROOT / "presets" / "fast-pitched-quadrants.toml", [f"impeller.mesh_path={stl}",
                                                                                    "impeller.mesh_scale=1.0"])
     before = run_fingerprint(config), bed_fingerprint(config)
-    blade_mesh(2, 0.03, 0.012, 0.004, 0.0).export(stl)  # a taller blade, same path
+    Blade(2, 0.03, 0.012, 0.004, 0.0).mesh().export(stl)  # a taller blade, same path
     after = run_fingerprint(config), bed_fingerprint(config)
     assert before[0] != after[0] and before[1] != after[1]

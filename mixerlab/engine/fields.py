@@ -27,7 +27,8 @@ def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
 class Model:
     """Fixed at build. Per particle: radius (N,) [m]; mass, inv_mass (N,) [kg, 1/kg]; inv_inertia (N,)
     [1/(kg m^2)], I = 2/5 m r^2. 0-d: materials pp, pw (k_n [N/m], b_n, k_t [N/m], b_t, mu; b = 2 zeta sqrt(k), law.py);
-    wall (walls.WALL_SIZE,) where the walls are [m]; gravity (3,) [m/s^2]; skin [m]; overlap_limit;
+    wall (walls.WALL_SIZE,) where the walls are [m]; blade_lo, blade_hi (3,) a blade plate's box in its own
+    frame [m] (model.geometry.Blade.box); gravity (3,) [m/s^2]; skin [m]; overlap_limit;
     grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
     the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds),
     serial (every loop on the calling thread)."""
@@ -36,8 +37,8 @@ class Model:
                  serial: bool):
         for name in ("radius", "mass", "inv_mass", "inv_inertia"):
             setattr(self, name, _field(fb, fp, (n,)))
-        for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("gravity", 3), ("grid_lo", 3),
-                           ("domain_lo", 3), ("domain_hi", 3)):
+        for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("blade_lo", 3), ("blade_hi", 3), ("gravity", 3),
+                           ("grid_lo", 3), ("domain_lo", 3), ("domain_hi", 3)):
             setattr(self, name, _field(fb, fp, (), size))
         for name in ("skin", "overlap_limit", "grid_inv"):
             setattr(self, name, _field(fb, fp))

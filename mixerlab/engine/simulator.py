@@ -242,16 +242,15 @@ class Simulator(Readout):
                          plate_angles=imp.plate_angles if isinstance(imp, Blade) else ())
 
     def _load_constants(self) -> None:
-        """The 0-d Model fields: materials, wall geometry, gravity, guards, grid."""
+        """The 0-d Model fields: materials, wall geometry (a blade plate's box from Blade.box), gravity, guards, grid."""
         sc, md = self.scene, self.model
         for field, c in ((md.pp, sc.particle_particle), (md.pw, sc.particle_wall)):
             k_t = c.k_n * c.k_t_ratio
             field[None] = [c.k_n, 2 * c.zeta * math.sqrt(c.k_n), k_t, 2 * c.zeta * c.damping_t_ratio * math.sqrt(k_t), c.friction]
         imp = sc.impeller
-        lo, hi = (imp if isinstance(imp, Blade) else Blade()).box
+        if isinstance(imp, Blade):
+            md.blade_lo[None], md.blade_hi[None] = (corner.tolist() for corner in imp.box)
         geometry = np.zeros(WALL_SIZE)
-        geometry[[walls.BLADE_LO, walls.BLADE_TIP, walls.BLADE_HALF_THICK, walls.BLADE_Z0, walls.BLADE_Z1]] = [
-            lo[0], hi[0], hi[1], lo[2], hi[2]]
         if sc.shell is not None:
             geometry[walls.SHELL_RADIUS] = sc.shell.radius
             geometry[walls.LID_HEIGHT] = sc.shell.height

@@ -9,8 +9,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
-from mixerlab.model.mesh import ImpellerMesh, MeshError, load_mesh
+from mixerlab.model.mesh import ImpellerMesh, MeshError, load_mesh, plates_mesh
 from mixerlab.model.mesh import distance as mesh_distance
 from mixerlab.settings.config import Config
 from mixerlab.settings.errors import ConfigError
@@ -67,6 +68,10 @@ class Blade:
         lo = np.array([-self.tip_radius if self.full_plates else 0.0, -0.5 * self.thickness, self.floor_clearance])
         hi = np.array([self.tip_radius, 0.5 * self.thickness, self.floor_clearance + self.height])
         return lo, hi
+
+    def mesh(self) -> trimesh.Trimesh:
+        """The plates as closed triangle boxes (12 triangles a plate) in the impeller frame [m]."""
+        return plates_mesh(*self.box, self.plate_angles)
 
     def distance(self, x: np.ndarray, angle: float = 0.0) -> np.ndarray:
         """Distance [m] (N,) from points x (N, 3) [m] to the nearest plate of the blade turned to

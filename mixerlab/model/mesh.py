@@ -241,18 +241,13 @@ def box_mesh(lo, hi) -> trimesh.Trimesh:
     return trimesh.Trimesh(corners, faces, process=False)
 
 
-def blade_mesh(arms, tip_radius, height, thickness, floor_clearance) -> trimesh.Trimesh:
-    """The analytic blade (mixerlab.model.geometry.Blade, kernels/walls.py) as overlapping closed
-    boxes: an even number of arms is arms/2 plates through the axis (-tip..tip), k pi/plates apart;
-    an odd number that many half plates (0..tip), 2 k pi/arms apart; +-thickness/2 across,
-    floor_clearance..floor_clearance + height high [m]."""
-    full = arms % 2 == 0
-    plates = arms // 2 if full else arms
-    lo = -tip_radius if full else 0.0
+def plates_mesh(lo, hi, angles) -> trimesh.Trimesh:
+    """Closed boxes from corner lo to hi [m] (box_mesh), one turned about +z by each of angles [rad]:
+    a blade's plates (model.geometry.Blade.mesh, whose Blade.box and plate_angles give them)."""
     parts = []
-    for k in range(plates):
-        box = box_mesh((lo, -0.5 * thickness, floor_clearance), (tip_radius, 0.5 * thickness, floor_clearance + height))
-        box.apply_transform(trimesh.transformations.rotation_matrix((1.0 if full else 2.0) * math.pi * k / plates, (0, 0, 1)))
+    for angle in angles:
+        box = box_mesh(lo, hi)
+        box.apply_transform(trimesh.transformations.rotation_matrix(angle, (0, 0, 1)))
         parts.append(box)
     return trimesh.util.concatenate(parts)
 

@@ -8,15 +8,11 @@ pitched-3.stl: three blades inclined 45 degrees on a hub, for a shell of radius 
     python presets/meshes/make_meshes.py [--out DIR]    (default: this folder)
 """
 import argparse
-import sys
 from pathlib import Path
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # Python 3.10: tomllib's original, a dependency of MixerLab there
-    import tomli as tomllib
-
-from mixerlab.model.mesh import blade_mesh, pitched_mesh
+from mixerlab.model.geometry import impeller_for
+from mixerlab.model.mesh import pitched_mesh
+from mixerlab.settings.config import Config
 
 HERE = Path(__file__).resolve().parent
 PRESETS = HERE.parent
@@ -26,14 +22,8 @@ PITCHED = dict(blades=3, tip_radius=0.050, hub_radius=0.008, height=0.020, thick
 
 
 def preset_blade(name: str):
-    """The blade of the shipped preset `name`, in metres."""
-    with open(PRESETS / f"{name}.toml", "rb") as f:
-        preset = tomllib.load(f)
-    imp, shell = preset["impeller"], preset["shell"]
-    span = imp.get("blade_span_m", 0.0)
-    tip = 0.5 * span if span > 0 else shell["radius_m"] - imp["blade_wall_clearance_m"]
-    return blade_mesh(imp["blade_arms"], tip, imp["blade_height_m"], imp["blade_thickness_m"],
-                      imp["blade_floor_clearance_m"])
+    """The blade of the shipped preset `name` (model.geometry.Blade.mesh), in metres."""
+    return impeller_for(Config.from_toml(PRESETS / f"{name}.toml"), "blade").mesh()
 
 
 def main(argv=None):
