@@ -8,6 +8,7 @@ import sys
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from types import SimpleNamespace
 
 import h5py
 import numpy as np
@@ -18,6 +19,7 @@ from mixerlab.settings.config import Config
 from mixerlab.io import load_checkpoint, read_run
 from mixerlab.analysis.labels import colour_labels
 from mixerlab.protocol import OBSERVABLES, RECOLOUR, SETTLE, STAGES
+from mixerlab.runner.run import settle_line
 
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 SMOKE = str(PRESETS / "smoke.toml")
@@ -166,6 +168,30 @@ def test_simulation_failure_exits_1_with_the_diagnosis(tmp_path):
     assert read_run(out).n_frames >= 1
 
 
+def test_the_readme_first_command_says_the_smoke_bed_has_not_settled(tmp_path):
+    """The smoke preset's 0.05 s settle is too short for the bed to come to rest: the first line a
+    newcomer reads says so, rather than calling a falling bed twice the target depth "settled"."""
+    done = _run(SMOKE, "--out", tmp_path / "smoke.h5", "--overwrite", "--no-bed-cache")
+    assert done.returncode == 0, done.stderr
+    lines = [line.strip() for line in done.stderr.replace("\r", "\n").split("\n") if "(target " in line]
+    assert lines == ["bed after the 0.05 s settle: depth 15.12 mm (target 8.00 mm), solids fraction 0.325; not yet "
+                     "settled: the smoke preset's settle stage (protocol.settle_s) is too short for the bed to come "
+                     "to rest"], done.stderr
+
+
+def test_a_bed_at_rest_is_called_settled():
+    """At rest means a kinetic energy under 1 % of the energy of the bed's weight falling one mean diameter."""
+    config = Config.from_toml(SMOKE)
+    n, r, rho = 400, 0.0015, 2500.0
+    scene = SimpleNamespace(radius=np.full(n, r), density=np.full(n, rho), gravity=(0.0, 0.0, -9.81))
+    drop = n * 4 / 3 * np.pi * r ** 3 * rho * 9.81 * 2 * r  # [J]
+    obs = {"bed_depth_m": 0.00984, "solids_fraction": 0.522}
+    assert settle_line(config, scene, obs | {"kinetic_energy_J": 0.009 * drop}) == \
+        "settled bed: depth 9.84 mm (target 8.00 mm), solids fraction 0.522"
+    assert settle_line(config, scene, obs | {"kinetic_energy_J": 0.011 * drop}).startswith(
+        "bed after the 0.05 s settle: depth 9.84 mm (target 8.00 mm), solids fraction 0.522; not yet settled")
+
+
 def _tree(directory: Path) -> dict:
     return {p.relative_to(directory): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
 
@@ -195,6 +221,12 @@ BAD_INPUT = [
     ("output exists", {"o.h5": b"keep me"}, [SMOKE], "'o.h5' already exists"),
     ("checkpoint exists", {"o.ckpt.h5": b"keep me"}, [SMOKE], "'o.ckpt.h5' already exists"),
     ("output not .h5", {}, [SMOKE, "--out", "o.txt"], "must end in .h5"),
+    ("output's folder is a file", {"f": b"keep me"}, [SMOKE, "--out", "f/o.h5"],
+     "--out 'f/o.h5': its folder 'f' is a file; give a run file in a folder, or in one that can be made"),
+    ("output's folder cannot be made", {"f": b"keep me"}, [SMOKE, "--out", "f/a/o.h5"],
+     "--out 'f/a/o.h5': its folder 'f/a' cannot be made: 'f' is a file; give a run file in a folder, or in one"),
+    ("resume in a folder that is a file", {"f": b"keep me"}, [SMOKE, "--out", "f/o.h5", "--resume"],
+     "its folder 'f' is a file"),
     ("resume without a run", {}, [SMOKE, "--resume"], "run file 'o.h5' not found"),
     ("resume and overwrite", {}, [SMOKE, "--resume", "--overwrite"], "exclude each other"),
     ("unknown option", {}, [SMOKE, "--bogus"], "unrecognized arguments: --bogus"),

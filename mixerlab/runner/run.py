@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import errno
 import math
+import os
 import signal
 import sys
 import threading
@@ -136,6 +137,23 @@ class _StopRequest:
         self._restore()
 
 
+REST_FRACTION = 0.01  # a bed is at rest once its kinetic energy is under this fraction of weight x mean diameter
+
+
+def settle_line(config: Config, scene, obs: dict) -> str:
+    """The line `mixerlab run` prints at the end of the settle stage: the bed's depth against the target,
+    and its solids fraction; a bed still moving (kinetic energy at least REST_FRACTION of the energy of
+    its weight falling one mean particle diameter) is said to be not yet settled."""
+    target = f"(target {1e3 * config.particles.bed_depth_m:.2f} mm), solids fraction {obs['solids_fraction']:.3f}"
+    mass = 4.0 / 3.0 * math.pi * scene.radius ** 3 * scene.density
+    drop = float(mass.sum()) * math.hypot(*scene.gravity) * 2.0 * float(scene.radius.mean())  # [J]
+    if obs["kinetic_energy_J"] < REST_FRACTION * drop:
+        return f"settled bed: depth {1e3 * obs['bed_depth_m']:.2f} mm {target}"
+    return (f"bed after the {config.protocol.settle_s:g} s settle: depth {1e3 * obs['bed_depth_m']:.2f} mm {target}; "
+            f"not yet settled: the {config.name} preset's settle stage (protocol.settle_s) is too short for the "
+            f"bed to come to rest")
+
+
 class _Run:
     """One `mixerlab run`: the protocol, its run file, checkpoints, the bed cache and the progress bar."""
 
@@ -161,9 +179,7 @@ class _Run:
         with writing(self.paths.run):
             self.writer.write_frame(frame, obs | wall)
         if frame.step == self.protocol.schedule.settle_end and frame.step > 0:
-            target = self.config.particles.bed_depth_m
-            self.log(f"settled bed: depth {1e3 * obs['bed_depth_m']:.2f} mm (target {1e3 * target:.2f} mm), "
-                     f"solids fraction {obs['solids_fraction']:.3f}")
+            self.log(settle_line(self.config, self.sim.scene, obs))
         return obs
 
     def checkpoint(self) -> None:
@@ -236,6 +252,7 @@ def _setup(req: RunRequest) -> tuple[Config, RunPaths]:
         raise UsageError(f"--out '{paths.run}': a run file name must end in .h5")
     if paths.run.is_dir():
         raise UsageError(f"--out '{paths.run}' is a directory; give a file name ending in .h5")
+    _check_folder(paths.run)
     if req.resume and not paths.run.is_file():
         raise UsageError(f"--resume: run file '{paths.run}' not found; start the run without --resume")
     n = particle_count(config)
@@ -244,6 +261,19 @@ def _setup(req: RunRequest) -> tuple[Config, RunPaths]:
         frames = math.ceil(duration_s(config) / config.output.frame_interval_s) + 1
         check_disk(paths.run, n, frames)
     return config, paths
+
+
+def _check_folder(run: Path) -> None:
+    """UsageError if the run file's folder is not a folder and cannot be made (it, or a folder above it,
+    is a file); a folder that does not exist yet is made when the run starts."""
+    for folder in (run.parent, *run.parent.parents):
+        if folder.is_dir():
+            return
+        if os.path.lexists(folder):
+            what = "a file" if folder.is_file() else "not a folder"
+            where = (f"its folder '{folder}' is {what}" if folder == run.parent
+                     else f"its folder '{run.parent}' cannot be made: '{folder}' is {what}")
+            raise UsageError(f"--out '{run}': {where}; give a run file in a folder, or in one that can be made")
 
 
 def _create_writer(req: RunRequest, protocol: Protocol, paths: RunPaths,
