@@ -12,7 +12,7 @@ import math
 import numpy as np
 import trimesh
 
-from mixerlab.model.geometry import Blade, Disc, MeshImpeller, Shell
+from mixerlab.lab import Blade, Disc, MeshImpeller, Shell
 
 DISC_THICKNESS_M = 0.001
 

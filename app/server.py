@@ -25,11 +25,9 @@ import numpy as np
 import viser
 import viser.uplot
 
-from mixerlab.settings.config import ConfigError
-from mixerlab.lab.controller import Controller
-from mixerlab.lab.snapshot import MixingCurve, Snapshot
-from mixerlab.settings.config import COLOURINGS
+from mixerlab.lab import COLOURINGS, ConfigError, Controller, MixingCurve, Snapshot, controls
 
+from .gate import ClientGate
 from .meshes import floor_mesh, impeller_mesh, quaternion_z, shell_mesh
 
 # colour classes 0..3 (and grey for -1, not coloured yet)
@@ -39,7 +37,6 @@ UNCOLOURED = np.array([160, 160, 160], np.uint8)
 LAYER_COLOURS = np.array([[68, 1, 84], [49, 104, 142], [53, 183, 121], [253, 231, 37]], np.uint8)  # viridis, bottom up
 PALETTES = {"quadrants": QUADRANT_COLOURS, "annuli": ANNULUS_COLOURS, "layers": LAYER_COLOURS}
 COLOURING_LABELS = {"quadrants": "quadrant", "annuli": "annulus", "layers": "height layer"}
-QUALITY_RANGE = (0.01, 0.125)
 DEFAULT_PORT = 8080
 
 
@@ -139,6 +136,7 @@ class LabServer:
         self.draw_times: list[float] = []  # wall seconds of the last draws
         self.last_drawn: Snapshot | None = None
         self.drawn_angle: float | None = None  # the impeller angle [rad] last sent to the page
+        self.gate = ClientGate(self.server, may_control=lambda client_id: True)
         self._build_gui()
         self._sub = controller.subscribe(self._draw)
 
@@ -154,7 +152,8 @@ class LabServer:
         gui.configure_theme(control_width="large")
         with gui.add_folder("Mixer"):
             self.impeller_dd = gui.add_dropdown("Impeller", ctrl.impellers, initial_value=ctrl.impeller)
-            self.rpm_slider = gui.add_slider("Speed (rpm)", min=0, max=300, step=1, initial_value=round(ctrl.rpm))
+            self.rpm_slider = gui.add_slider("Speed (rpm)", min=controls.RPM_RANGE[0], max=controls.RPM_RANGE[1],
+                                             step=1, initial_value=round(ctrl.rpm))
             self.colouring_dd = gui.add_dropdown("Colouring", COLOURINGS, initial_value=ctrl.colouring)
         with gui.add_folder("Run"):
             self.pause_btn = gui.add_button("Pause")
@@ -166,9 +165,11 @@ class LabServer:
             names = list(self.presets) or [cfg.name]
             current = cfg.name if cfg.name in names else names[0]
             self.preset_dd = gui.add_dropdown("Preset", names, initial_value=current)
-            self.count_num = gui.add_number("Particles (0 = preset)", initial_value=0, min=0, max=200_000, step=100)
+            self.count_num = gui.add_number("Particles (0 = preset)", initial_value=0, min=0, max=controls.MAX_COUNT,
+                                            step=100)
             self.rebuild_btn = gui.add_button("Rebuild")
-            self.quality_slider = gui.add_slider("Time step dt/t_c", min=QUALITY_RANGE[0], max=QUALITY_RANGE[1],
+            self.quality_slider = gui.add_slider("Time step dt/t_c", min=controls.QUALITY_RANGE[0],
+                                                 max=controls.QUALITY_RANGE[1],
                                                  step=0.005, initial_value=round(ctrl.dt_fraction, 3))
         with gui.add_folder("View"):
             self.top_btn = gui.add_button("Top view")
@@ -182,18 +183,43 @@ class LabServer:
             title="% mixed vs revolutions since recolour", aspect=1.6)
         self.status_md = gui.add_markdown("starting…")
 
-        self.impeller_dd.on_update(lambda _: ctrl.set_impeller(self.impeller_dd.value))
-        self.rpm_slider.on_update(lambda _: ctrl.set_rpm(self.rpm_slider.value))
-        self.colouring_dd.on_update(lambda _: ctrl.set_colouring(self.colouring_dd.value))
-        self.pause_btn.on_click(lambda _: ctrl.pause())
-        self.resume_btn.on_click(lambda _: ctrl.resume())
-        self.step_btn.on_click(lambda _: ctrl.step_once())
-        self.reset_btn.on_click(lambda _: ctrl.reset())
-        self.recolour_btn.on_click(lambda _: ctrl.recolour())
-        self.rebuild_btn.on_click(lambda _: ctrl.rebuild(preset=self.preset_dd.value, count=int(self.count_num.value)))
-        self.quality_slider.on_update(lambda _: ctrl.set_quality(self.quality_slider.value))
+        self._wire(self.impeller_dd, "impeller", lambda v: controls.check_choice("impeller", v, ctrl.impellers),
+                   lambda: ctrl.set_impeller(self.impeller_dd.value))
+        self._wire(self.rpm_slider, "rpm", lambda v: controls.check_rpm(v, ctrl.config, ctrl.dt_fraction),
+                   lambda: ctrl.set_rpm(self.rpm_slider.value))
+        self._wire(self.colouring_dd, "colouring", controls.check_colouring,
+                   lambda: ctrl.set_colouring(self.colouring_dd.value))
+        self._wire(self.pause_btn, "Pause", None, ctrl.pause)
+        self._wire(self.resume_btn, "Resume", None, ctrl.resume)
+        self._wire(self.step_btn, "Step once", None, ctrl.step_once)
+        self._wire(self.reset_btn, "Reset", None, ctrl.reset)
+        self._wire(self.recolour_btn, "Recolour", None, ctrl.recolour)
+        self._wire(self.preset_dd, "preset", lambda v: controls.check_choice("preset", v, self.presets), None)
+        self._wire(self.count_num, "particles", controls.check_count, None)
+        self._wire(self.rebuild_btn, "Rebuild", None,
+                   lambda: ctrl.rebuild(preset=self.preset_dd.value, count=self.count_num.value))
+        self._wire(self.quality_slider, "dt/t_c", lambda v: controls.check_quality(v, ctrl.config, ctrl.rpm),
+                   lambda: ctrl.set_quality(self.quality_slider.value))
+        self._wire(self.top_btn, "Top view", None, None, camera=True)
+        self._wire(self.side_btn, "Side view", None, None, camera=True)
         self.top_btn.on_click(lambda event: self._camera(event.client, top=True))
         self.side_btn.on_click(lambda event: self._camera(event.client, top=False))
+
+    def _wire(self, handle, name: str, check, act, camera: bool = False) -> None:
+        """Put handle behind the gate with check (a sent value's rule) and call act() on a change that
+        passed it. act may still refuse (the scene changed since the gate looked): then that client
+        is told, as by the gate."""
+        self.gate.add(name, handle, check, public=camera)
+        if act is None:
+            return
+
+        def on_change(event) -> None:
+            try:
+                act()
+            except ValueError as exc:
+                self.gate.refuse(event.client_id, str(exc), self.gate.controls[handle._impl.uuid])
+
+        (handle.on_click if handle._impl.is_button else handle.on_update)(on_change)
 
     def _camera(self, client, top: bool) -> None:
         shell = self.last_drawn.shell if self.last_drawn is not None else None

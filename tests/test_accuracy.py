@@ -10,7 +10,8 @@ import pytest
 
 import mixerlab.studies.sweep
 from mixerlab.analysis.stats import welch_difference, welch_half_width
-from mixerlab.studies.accuracy import FACTORS, IMPELLERS, MIXED, cell, overall, verdict
+from mixerlab.report.measures import PAPER_IMPELLERS
+from mixerlab.studies.accuracy import FACTORS, MIXED, cell, overall, verdict
 from mixerlab.cli import main
 
 # the energy guard never trips in these runs and a guard does not change a trajectory: the same runs twice
@@ -55,7 +56,7 @@ def test_report_table_and_plot_come_from_the_sweeps_points(study):
     assert (root / "report" / "pareto.png").stat().st_size > 20_000
     combined = json.loads((root / "report" / "points.json").read_text())
     for factor in ("damping-n", "null"):
-        for impeller in IMPELLERS:
+        for impeller in PAPER_IMPELLERS:
             rows = _points(root, factor, impeller)
             assert [{k: v for k, v in r.items() if k not in ("factor", "impeller")} for r in combined
                     if (r["factor"], r["impeller"]) == (factor, impeller)] == rows

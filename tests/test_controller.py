@@ -227,7 +227,7 @@ def test_the_lab_offers_the_shipped_meshes_and_switches_to_one(ctrl):
     """The impeller menu lists the shipped meshes; choosing the pitched one builds it scaled with the
     shell, moves the spheres in its way, and the bed goes on stirring against it."""
     assert {"blade", "disc", "mesh:pitched-3", "mesh:paper-blade"} <= set(ctrl.impellers)
-    with pytest.raises(ValueError, match="impeller 'mesh:none'"):
+    with pytest.raises(ValueError, match="impeller = 'mesh:none'"):
         ctrl.set_impeller("mesh:none")
     ctrl.set_impeller("mesh:pitched-3")
     snap = ctrl.wait_for(lambda s: s.status["impeller"] == "mesh:pitched-3", 120)

@@ -1,1 +1,13 @@
-"""Lab: the browser lab's controller (one thread owns Taichi; requests in, snapshots out) and `mixerlab serve`."""
+"""Lab: the browser lab's controller (one thread owns Taichi; requests in, snapshots out) and `mixerlab serve`.
+
+The page (app/) talks to the package through these names only."""
+from mixerlab.model.geometry import Blade, Disc, MeshImpeller, Shell
+from mixerlab.settings.config import COLOURINGS
+from mixerlab.settings.errors import ConfigError
+from mixerlab.lab import controls
+from mixerlab.lab.controls import ControlError
+from mixerlab.lab.controller import Controller
+from mixerlab.lab.snapshot import MixingCurve, Snapshot
+
+__all__ = ["Blade", "COLOURINGS", "ConfigError", "ControlError", "Controller", "Disc", "MeshImpeller", "MixingCurve",
+           "Shell", "Snapshot", "controls"]

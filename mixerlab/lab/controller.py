@@ -25,7 +25,6 @@ as the status warning (reset brings the settled bed back).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -34,26 +33,21 @@ from pathlib import Path
 
 from mixerlab.engine.simulator import Simulator
 from mixerlab.io.bedcache import DEFAULT_DIRECTORY as DEFAULT_BED_CACHE
-from mixerlab.settings.config import COLOURINGS, MAX_DT_FRACTION, Config, dt_fraction_of
+from mixerlab.settings.config import COLOURINGS, Config, dt_fraction_of
+from mixerlab.lab.controls import check_choice, check_colouring, check_count, check_quality, check_rpm
 from mixerlab.lab.loop import SimulationLoop
 from mixerlab.lab.scenes import IMPELLERS, lab_kind
 from mixerlab.lab.snapshot import Rate, Snapshot, Subscription
 
 log = logging.getLogger(__name__)
 
-PHASES = ("building", "settling", "running", "paused", "error", "stopped")
-MIX_CELL_DIAMETERS = 3.5  # grid cell of the % mixed measure, in mean particle diameters
-OVERLAP_WARNING = 0.05    # max overlap / d above which the status warns
-
-
-_ACTIVE: list = []               # the Controller whose thread drives Taichi now (at most one)
-_ACTIVE_LOCK = threading.Lock()
 
 class Controller(SimulationLoop):
     """Runs a Config in a thread that owns Taichi; other threads send requests. See the module doc.
 
     config: a Config or a preset path; overrides: dotted `key=value` applied to every preset read
-    here (also on rebuild); presets: name -> preset path offered to `rebuild(preset=name)`;
+    here (also on rebuild); presets: name -> preset path, the allow-list of `rebuild(preset=name)`
+    (no other name is looked up, and no path is ever taken from a request);
     bed_cache: settled-bed cache directory (None: always settle); publish_hz: snapshot cap;
     chunk_s: target wall time of one chunk of steps [s]; mix_sim_s / mix_wall_s: how often % mixed
     is measured [s of simulated / wall time, whichever comes first]; ramp_rpm_per_s: the impeller
@@ -135,11 +129,9 @@ class Controller(SimulationLoop):
         self._wake.set()
 
     def set_rpm(self, rpm: float) -> None:
-        """Impeller speed [rev/min], >= 0 (direction stays the preset's)."""
-        rpm = float(rpm)
-        if not math.isfinite(rpm) or rpm < 0:
-            raise ValueError(f"rpm = {rpm!r}: must be a finite number >= 0")
-        self._request("rpm", rpm)
+        """Impeller speed [rev/min] (lab.controls.check_rpm: the slider's range and the tip-speed
+        limit at the current time step; direction stays the preset's). ControlError if refused."""
+        self._request("rpm", check_rpm(rpm, self.config, self.dt_fraction))
 
     @property
     def impellers(self) -> tuple[str, ...]:
@@ -148,15 +140,11 @@ class Controller(SimulationLoop):
 
     def set_impeller(self, kind: str) -> None:
         """Switch the impeller: one of `impellers` (state carried over, no recompile after the first)."""
-        if kind not in self.impellers:
-            raise ValueError(f"impeller '{kind}': allowed {', '.join(self.impellers)}")
-        self._request("impeller", kind)
+        self._request("impeller", check_choice("impeller", kind, self.impellers))
 
     def set_colouring(self, colouring: str) -> None:
         """What the particles are coloured by: one of COLOURINGS (labels fixed at the last recolour)."""
-        if colouring not in COLOURINGS:
-            raise ValueError(f"colouring '{colouring}': allowed {', '.join(COLOURINGS)}")
-        self._request("colouring", colouring)
+        self._request("colouring", check_colouring(colouring))
 
     def recolour(self) -> None:
         """Fix the quadrant and annulus labels by position now and restart the mixing curve."""
@@ -180,19 +168,17 @@ class Controller(SimulationLoop):
         """Back to the settled bed (instantly, from the state kept after settling), then recolour."""
         self._request("reset")
 
-    def rebuild(self, preset: str | Path | None = None, count: int | None = None) -> None:
-        """A new scene: another preset (a name from `presets` or a path) and/or particle count
-        (particles.count; 0 = from the preset's bed depth). Settles again (or uses the cache)."""
-        if count is not None and int(count) < 0:
-            raise ValueError(f"count = {count!r}: must be >= 0")
-        self._request("rebuild", (preset, None if count is None else int(count)))
+    def rebuild(self, preset: str | None = None, count: int | None = None) -> None:
+        """A new scene: another preset (a name in `presets`, the allow-list) and/or particle count
+        (particles.count, 0..lab.controls.MAX_COUNT; 0 = from the preset's bed depth). Settles again
+        (or uses the cache). ControlError if refused; nothing is read then."""
+        if preset is not None:
+            preset = check_choice("preset", preset, self.presets)
+        self._request("rebuild", (preset, None if count is None else check_count(count)))
 
     def set_quality(self, dt_fraction: float) -> None:
-        """Time step as a fraction of the collision time t_c, in (0, 1/8]."""
-        f = float(dt_fraction)
-        if not (0 < f <= MAX_DT_FRACTION):
-            raise ValueError(f"dt_fraction = {f!r}: must be in (0, {MAX_DT_FRACTION}]")
-        self._request("quality", f)
+        """Time step as a fraction of the collision time t_c (lab.controls.check_quality)."""
+        self._request("quality", check_quality(dt_fraction, self.config, self.rpm))
 
     def pending(self) -> dict:
         """A copy of the requests not yet taken by the loop."""

@@ -171,7 +171,9 @@ class SimulationLoop(SceneKeeper):
         """The Config of a rebuild request and the preset path it was read from."""
         path = self._preset_path
         if preset is not None:
-            path = self.presets.get(str(preset), Path(preset))
+            if preset not in self.presets:  # checked on request too (lab.controls): never a path from a client
+                raise ConfigError(f"preset {preset!r} is not one this lab offers")
+            path = self.presets[preset]
         overrides = list(self._overrides)
         if count is not None:
             overrides.append(f"particles.count={count}")

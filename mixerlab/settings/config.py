@@ -272,6 +272,7 @@ COLOURINGS = ("quadrants", "annuli", "layers")
 PRECISIONS = ("float32", "float64")
 ARCHES = ("cpu", "cuda", "vulkan", "metal")
 MAX_DT_FRACTION = 1.0 / 8.0
+MAX_TIP_STEP = 0.05  # the impeller's tip may move at most this fraction of the smallest diameter a step
 DAMPINGS = ("dashpot", "clamped")
 FILLS = ("lattice", "random")
 
@@ -287,6 +288,22 @@ def smallest_collision_time(c: "Config") -> float:
 def dt_fraction_of(c: "Config") -> float:
     """dt / t_c that numerics asks for: dt_s over the smallest pair's t_c when set, else dt_fraction."""
     return c.numerics.dt_s / smallest_collision_time(c) if c.numerics.dt_s else c.numerics.dt_fraction
+
+
+def max_rpm(reach_m: float, d_min_m: float, dt_s: float) -> float:
+    """The fastest |rpm| at which a point at reach_m [m] from the axis (the impeller's tip; the shell
+    radius bounds every impeller) moves at most MAX_TIP_STEP d_min_m [m] in one step dt_s [s]. At the
+    default dt = t_c/20 that is one diameter a collision time: faster, a sphere in front of the tip is
+    overrun before its contact can push it away (an impact at that speed overlaps by about d/pi)."""
+    return MAX_TIP_STEP * d_min_m / (reach_m * dt_s) * 60.0 / (2.0 * math.pi)
+
+
+def rpm_limit_text(rpm: float, reach_m: float, d_min_m: float, dt_s: float) -> str:
+    """Why |rpm| is too fast, in one line, with the limit."""
+    moved = abs(rpm) * 2.0 * math.pi / 60.0 * reach_m * dt_s / d_min_m
+    return (f"the impeller's tip (r = {reach_m:g} m) would move {moved:.3g} of the smallest diameter "
+            f"({d_min_m:g} m) in a step of {dt_s:.4g} s; at most {MAX_TIP_STEP:g} is allowed, i.e. "
+            f"|rpm| <= {max_rpm(reach_m, d_min_m, dt_s):.0f}")
 
 
 def _require(ok: bool, key: str, value, allowed: str) -> None:
@@ -380,6 +397,10 @@ def validate(c: Config) -> None:
         _require(pro.spinup_ramp_s <= longest, "protocol.spinup_ramp_s", pro.spinup_ramp_s,
                  f"must be at most {longest:.4g} s: the ramp must end within protocol.spinup_revolutions "
                  f"at impeller.rpm = {imp.rpm:g}")
+    if imp.type != "none":
+        dt = dt_fraction_of(c) * smallest_collision_time(c)
+        _require(abs(imp.rpm) <= max_rpm(s.radius_m, p.diameter_min_m, dt), "impeller.rpm", imp.rpm,
+                 rpm_limit_text(imp.rpm, s.radius_m, p.diameter_min_m, dt))
     _require(pro.colouring in COLOURINGS, "protocol.colouring", pro.colouring, f"allowed: {', '.join(COLOURINGS)}")
     _positive(out, "output.", "frame_interval_s", "checkpoint_interval_s")
     _positive(c, "", "gravity_m_s2")
