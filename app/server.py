@@ -14,7 +14,9 @@ the same sliders and the same simulation.
 """
 from __future__ import annotations
 
+import asyncio
 import errno
+import logging
 import math
 import socket
 import threading
@@ -25,7 +27,7 @@ import numpy as np
 import viser
 import viser.uplot
 
-from mixerlab.lab import COLOURINGS, ConfigError, Controller, MixingCurve, Snapshot, controls
+from mixerlab.lab import COLOURINGS, Classroom, ConfigError, Controller, MixingCurve, RebuildBudget, Snapshot, controls
 
 from .gate import ClientGate
 from .meshes import floor_mesh, impeller_mesh, quaternion_z, shell_mesh
@@ -38,6 +40,7 @@ LAYER_COLOURS = np.array([[68, 1, 84], [49, 104, 142], [53, 183, 121], [253, 231
 PALETTES = {"quadrants": QUADRANT_COLOURS, "annuli": ANNULUS_COLOURS, "layers": LAYER_COLOURS}
 COLOURING_LABELS = {"quadrants": "quadrant", "annuli": "annulus", "layers": "height layer"}
 DEFAULT_PORT = 8080
+log = logging.getLogger(__name__)
 
 
 def colours_for(snap: Snapshot, colouring: str) -> np.ndarray:
@@ -108,10 +111,13 @@ def status_markdown(st: dict) -> str:
 
 class LabServer:
     """The viser page of one Controller. host defaults to 127.0.0.1 (this machine only); port
-    None is 8080 or the next free port after it, a port given must be free (else ConfigError)."""
+    None is 8080 or the next free port after it, a port given must be free (else ConfigError).
+    classroom: the teacher token and the room's limits (lab.classroom); without a token every
+    client moves the controls, with one only the teacher's page does."""
 
     def __init__(self, controller: Controller, host: str = "127.0.0.1", port: int | None = None,
-                 presets: dict[str, Path] | None = None, verbose: bool = False):
+                 presets: dict[str, Path] | None = None, verbose: bool = False,
+                 classroom: Classroom | None = None):
         if port is not None:
             _check_port(host, port)
         self.ctrl = controller
@@ -136,9 +142,31 @@ class LabServer:
         self.draw_times: list[float] = []  # wall seconds of the last draws
         self.last_drawn: Snapshot | None = None
         self.drawn_angle: float | None = None  # the impeller angle [rad] last sent to the page
-        self.gate = ClientGate(self.server, may_control=lambda client_id: True)
+        self.classroom = classroom or Classroom()
+        self.rebuilds = RebuildBudget(self.classroom.rebuilds_per_minute)
+        self.gate = ClientGate(self.server, may_control=self.is_teacher)
+        self.server.on_client_connect(self._admit)
         self._build_gui()
         self._sub = controller.subscribe(self._draw)
+
+    def _connection(self, client_id: int):
+        return self.server._websock_server._live_connections.get(client_id)  # viser 1.1 (pinned <1.2)
+
+    def is_teacher(self, client_id: int) -> bool:
+        """Whether a client may move the controls: every client without a token, else the one whose
+        websocket path carries it."""
+        connection = self._connection(client_id)
+        return self.classroom.is_teacher_path(connection.request.path if connection is not None else None)
+
+    def _admit(self, client) -> None:
+        """Close the connection of a client past classroom.max_clients."""
+        if len(self.server.get_clients()) <= self.classroom.max_clients:
+            return
+        connection = self._connection(client.client_id)
+        log.warning("refused client %s: the lab has its %s clients", client.client_id, self.classroom.max_clients)
+        if connection is not None:
+            asyncio.run_coroutine_threadsafe(
+                connection.close(1008, f"the lab is full ({self.classroom.max_clients} pages)"), self.server._event_loop)
 
     @property
     def url(self) -> str:
@@ -181,6 +209,9 @@ class LabServer:
                     viser.uplot.Series(label="annuli %", stroke="#457b9d", width=2)),
             scales={"x": viser.uplot.Scale(time=False, auto=True), "y": viser.uplot.Scale(auto=False, range=(0.0, 110.0))},
             title="% mixed vs revolutions since recolour", aspect=1.6)
+        if self.classroom.token is not None:
+            gui.add_markdown("**Classroom:** the teacher's page moves the controls. Yours shows the same mixer: "
+                             "orbit it with the mouse, or use the view buttons.")
         self.status_md = gui.add_markdown("starting…")
 
         self._wire(self.impeller_dd, "impeller", lambda v: controls.check_choice("impeller", v, ctrl.impellers),
@@ -196,7 +227,7 @@ class LabServer:
         self._wire(self.recolour_btn, "Recolour", None, ctrl.recolour)
         self._wire(self.preset_dd, "preset", lambda v: controls.check_choice("preset", v, self.presets), None)
         self._wire(self.count_num, "particles", controls.check_count, None)
-        self._wire(self.rebuild_btn, "Rebuild", None,
+        self._wire(self.rebuild_btn, "Rebuild", lambda _: self.rebuilds.take(),
                    lambda: ctrl.rebuild(preset=self.preset_dd.value, count=self.count_num.value))
         self._wire(self.quality_slider, "dt/t_c", lambda v: controls.check_quality(v, ctrl.config, ctrl.rpm),
                    lambda: ctrl.set_quality(self.quality_slider.value))

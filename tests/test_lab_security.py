@@ -40,6 +40,7 @@ class HostileClient:
         self.ws = connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
                           max_size=None, open_timeout=30, ping_interval=None)
         self.received = 0
+        self.closed = threading.Event()
         threading.Thread(target=self._drain, daemon=True).start()  # read what the server sends, as a page does
         self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -0.1, 0.1],
                    "fov": 1.0, "near": 0.001, "far": 10.0, "image_height": 480, "image_width": 640,
@@ -49,8 +50,9 @@ class HostileClient:
         try:
             for _ in self.ws:
                 self.received += 1
-        except Exception:  # noqa: BLE001 - closed
+        except Exception:  # noqa: BLE001 - closed by the server
             pass
+        self.closed.set()
 
     def send(self, message: dict) -> None:
         self.ws.send(msgspec.msgpack.encode(message))

@@ -5,9 +5,10 @@ from mixerlab.model.geometry import Blade, Disc, MeshImpeller, Shell
 from mixerlab.settings.config import COLOURINGS
 from mixerlab.settings.errors import ConfigError
 from mixerlab.lab import controls
+from mixerlab.lab.classroom import Classroom, RebuildBudget
 from mixerlab.lab.controls import ControlError
 from mixerlab.lab.controller import Controller
 from mixerlab.lab.snapshot import MixingCurve, Snapshot
 
-__all__ = ["Blade", "COLOURINGS", "ConfigError", "ControlError", "Controller", "Disc", "MeshImpeller", "MixingCurve",
+__all__ = ["Blade", "COLOURINGS", "Classroom", "RebuildBudget", "ConfigError", "ControlError", "Controller", "Disc", "MeshImpeller", "MixingCurve",
            "Shell", "Snapshot", "controls"]

@@ -53,13 +53,16 @@ class Controller(SimulationLoop):
     is measured [s of simulated / wall time, whichever comes first]; ramp_rpm_per_s: the impeller
     speed follows the requested rpm at most this fast [rpm per simulated s] (a motor's spin-up: a
     blade jumping from rest to full speed overlaps the bed's contacts far more; 0 = at once);
+    memory_budget_mb: the simulators kept for switching back to an impeller may hold this much
+    [MB] of fields together (the least recently used go first; the current one always stays);
     start: start the loop now.
     """
 
     def __init__(self, config: Config | str | Path, *, overrides: Sequence[str] = (),
                  presets: dict[str, str | Path] | None = None, bed_cache: str | Path | None = DEFAULT_BED_CACHE,
                  publish_hz: float = 15.0, chunk_s: float = 0.012, mix_sim_s: float = 0.1,
-                 mix_wall_s: float = 0.5, ramp_rpm_per_s: float = 800.0, start: bool = True):
+                 mix_wall_s: float = 0.5, ramp_rpm_per_s: float = 800.0, memory_budget_mb: float = 2048.0,
+                 start: bool = True):
         self._overrides = tuple(overrides)
         self.presets = {k: Path(v) for k, v in (presets or {}).items()}
         if isinstance(config, (str, Path)):
@@ -74,6 +77,7 @@ class Controller(SimulationLoop):
         self.mix_sim_s = float(mix_sim_s)
         self.mix_wall_s = float(mix_wall_s)
         self.ramp_rpm_per_s = float(ramp_rpm_per_s)
+        self.memory_budget_bytes = 1e6 * float(memory_budget_mb)
 
         self._lock = threading.Lock()           # guards _pending and _subscribers
         self._pending: dict[str, object] = {}

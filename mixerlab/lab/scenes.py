@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from mixerlab.engine.simulator import Simulator
+from mixerlab.model.budget import memory_bytes
 from mixerlab.model.geometry import MESH_KIND, Blade, MeshImpeller, impeller_for, mesh_file, shipped_mesh_scale
 from mixerlab.model.scene import Scene
 from mixerlab.protocol.schedule import Schedule
@@ -192,7 +193,7 @@ class SceneKeeper:
                 self.warning = f"impeller {kind} refused: {exc}"
                 self._publish(force=True)
                 return
-            self._sims[kind] = target
+        self._sims[kind] = self._sims.pop(kind, target)  # the most recently used last
         self._load_into(target, arrays, meta)
         target.dt = self.dt_fraction * target.t_c
         target.control.direction = self.direction
@@ -203,7 +204,18 @@ class SceneKeeper:
         self._step_wall = None
         self.timings["switch_s"] = time.perf_counter() - start
         self.timings["switch_built"] = built
+        self._fit_memory()
         self._publish(force=True)  # the first snapshot of the new impeller is the state at the switch
+
+    def _fit_memory(self) -> None:
+        """Free the kept simulators of the other impellers, least recently used first, while all the
+        kept ones' fields (model.budget's estimate) add up to more than memory_budget_bytes."""
+        def fields(sim: Simulator) -> int:
+            return memory_bytes(self.config, sim.scene.n)["fields"]
+
+        while len(self._sims) > 1 and sum(map(fields, self._sims.values())) > self.memory_budget_bytes:
+            oldest = next(k for k, sim in self._sims.items() if sim is not self.sim)
+            self._sims.pop(oldest).close()
 
 
 def impeller_intrusions(x: np.ndarray, radius: np.ndarray, impeller: Blade | MeshImpeller, angle: float,
