@@ -36,7 +36,7 @@ from mixerlab.io.bedcache import DEFAULT_DIRECTORY as DEFAULT_BED_CACHE
 from mixerlab.settings.config import COLOURINGS, Config, dt_fraction_of
 from mixerlab.lab.controls import check_choice, check_colouring, check_count, check_quality, check_rpm
 from mixerlab.lab.loop import SimulationLoop
-from mixerlab.lab.scenes import IMPELLERS, lab_kind
+from mixerlab.lab.scenes import LAB_IMPELLERS, lab_kind
 from mixerlab.lab.snapshot import Rate, Snapshot, Subscription
 
 log = logging.getLogger(__name__)
@@ -139,8 +139,8 @@ class Controller(SimulationLoop):
 
     @property
     def impellers(self) -> tuple[str, ...]:
-        """The impellers the lab offers: IMPELLERS, and 'mesh' when the preset has its own mesh."""
-        return IMPELLERS + (("mesh",) if lab_kind(self.config) == "mesh" else ())
+        """The impellers the lab offers: LAB_IMPELLERS, and 'mesh' when the preset has its own mesh."""
+        return LAB_IMPELLERS + (("mesh",) if lab_kind(self.config) == "mesh" else ())
 
     def set_impeller(self, kind: str) -> None:
         """Switch the impeller: one of `impellers` (state carried over, no recompile after the first)."""

@@ -20,8 +20,9 @@ from mixerlab.settings.config import COLOURINGS, Config, dt_fraction_of
 
 log = logging.getLogger(__name__)
 
-# what the lab can switch between: the analytic impellers and the shipped meshes (in mm), by name
-IMPELLERS = ("blade", "disc", *(f"{MESH_KIND}{p.stem}" for p in sorted(MESH_DIR.glob("*.stl"))))
+# the lab's impeller menu: the analytic impellers and the shipped meshes (in mm), by name (the config's
+# impeller types are settings.config.IMPELLERS)
+LAB_IMPELLERS = ("blade", "disc", *(f"{MESH_KIND}{p.stem}" for p in sorted(MESH_DIR.glob("*.stl"))))
 
 
 def lab_kind(config: Config) -> str:
