@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mixerlab.io import checkpoint
-from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint, temporaries
+from mixerlab.io.atomic import temporaries
+from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint
 
 RNG = np.random.default_rng(3)
 ARRAYS = {"x": RNG.random((5, 3)).astype(np.float32), "v": RNG.random((5, 3)),

@@ -1,5 +1,6 @@
 """Run files (H5MD + SWMR), their XDMF sidecars, atomic checkpoints, and the lock of a run file."""
-from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint, temporaries
+from mixerlab.io.atomic import temporaries
+from mixerlab.io.checkpoint import load_checkpoint, save_checkpoint
 from mixerlab.io.lock import RunFileLocked, RunLock
 from mixerlab.io.repair import rebuild_run
 from mixerlab.io.runfile import Run, read_run, run_parameters, run_provenance

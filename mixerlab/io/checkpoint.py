@@ -4,12 +4,12 @@ from __future__ import annotations
 import io
 import json
 import os
-import re
-import tempfile
 from pathlib import Path
 
 import h5py
 import numpy as np
+
+from mixerlab.io.atomic import atomic_path
 
 FORMAT = "mixerlab-checkpoint"
 FORMAT_VERSION = 1
@@ -19,9 +19,9 @@ def save_checkpoint(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta
     """Write arrays and meta to path atomically.
 
     The HDF5 file is built in memory, written to a hidden temporary `.NAME.XXXXXXXX.tmp` in the same
-    directory, fsynced, then os.replace()d onto path, so a crash leaves either the previous checkpoint
-    or the new one, never a torn file, and a failed write (disk full, file-size limit) is a plain
-    OSError that leaves HDF5 unharmed. meta must be JSON-serialisable (step, time [s], impeller angle
+    directory, fsynced, then os.replace()d onto path (io.atomic.atomic_path), so a crash leaves either
+    the previous checkpoint or the new one, never a torn file, and a failed write (disk full, file-size
+    limit) is a plain OSError that leaves HDF5 unharmed. meta must be JSON-serialisable (step, time [s], impeller angle
     [rad], rng state, fingerprint ...).
     """
     path = Path(path)
@@ -37,27 +37,8 @@ def save_checkpoint(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta
         group = f.create_group("arrays")
         for name, array in arrays.items():
             group.create_dataset(name, data=np.asarray(array))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with open(fd, "wb") as fh:
-            fh.write(image.getbuffer())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync(path.parent)  # make the rename itself durable
-
-
-def temporaries(path: str | os.PathLike) -> list[Path]:
-    """The hidden temporaries `.NAME.XXXXXXXX.tmp` of path (as save_checkpoint, rebuild_run and a new
-    RunWriter make them) that a killed writer left; not those of other files in the directory."""
-    path = Path(path)
-    pattern = re.compile(rf"\.{re.escape(path.name)}\.[a-z0-9_]+\.tmp")
-    if not path.parent.is_dir():
-        return []
-    return sorted(p for p in path.parent.iterdir() if pattern.fullmatch(p.name))
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(image.getbuffer())
 
 
 def load_checkpoint(path: str | os.PathLike, arrays: bool = True) -> tuple[dict[str, np.ndarray], dict]:
@@ -76,11 +57,3 @@ def load_checkpoint(path: str | os.PathLike, arrays: bool = True) -> tuple[dict[
                              f"newer than this MixerLab's {FORMAT_VERSION}")
         data = {name: ds[...] for name, ds in f["arrays"].items()} if arrays else {}
         return data, json.loads(f.attrs["meta_json"])
-
-
-def _fsync(path: str | os.PathLike) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import numpy as np
 
 from mixerlab.model.frame import Frame
 
+from mixerlab.io.atomic import atomic_path
 from mixerlab.io.runfile import _BUILTIN_OBSERVABLES, _PARTICLES, _STEP, _TIME, _open_stopped, _series, count_frames
 from mixerlab.io.writer import RunWriter
 
@@ -23,8 +23,9 @@ def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
     by a full disk, which HDF5 will not reopen for writing): its frames with step <= after_step, up to
     the first one that is not wholly inside the file or cannot be read. Returns how many were kept.
 
-    The copy is written beside it as a hidden `.NAME.XXXXXXXX.tmp`, then replaces it. ValueError,
-    with nothing written, if not even the first frame can be read; OSError if the copy cannot be written.
+    The copy is written beside it as a hidden `.NAME.XXXXXXXX.tmp` (io.atomic.atomic_path), then
+    replaces it. ValueError, with nothing written, if not even the first frame can be read; OSError if
+    the copy cannot be written.
     """
     path = Path(path)
     with ExitStack() as stack:
@@ -36,9 +37,7 @@ def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
                       "observables": [name for name in f["observables"] if name not in _BUILTIN_OBSERVABLES]}
         except (OSError, RuntimeError, KeyError) as exc:
             raise ValueError(str(exc)) from None
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_path(path) as tmp:
             with RunWriter(tmp, radius=radius, overwrite=True, **header) as writer:
                 for i in range(n):
                     try:
@@ -51,10 +50,6 @@ def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
             if writer.n_frames == 0:
                 raise ValueError("not even its first frame can be read")
             shutil.copymode(path, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
     return writer.n_frames
 
 

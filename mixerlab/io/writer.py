@@ -4,7 +4,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import secrets
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,6 +13,7 @@ import numpy as np
 
 from mixerlab.model.frame import Frame
 
+from mixerlab.io.atomic import atomic_path
 from mixerlab.io.lock import RunFileLocked
 from mixerlab.io.runfile import (_BUILTIN_OBSERVABLES, _PARTICLES, _SCALAR_CHUNK, _STEP, _TIME, _VECTORS,
                                  FORMAT, FORMAT_VERSION, STOP_ATTR, _check_format, _series, count_frames,
@@ -46,17 +46,14 @@ class RunWriter:
         image = io.BytesIO()
         with h5py.File(image, "w", libver="latest") as f:
             _create_layout(f, radius, parameters, provenance, names)
-        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")  # checkpoint.temporaries() finds it
         f = None
-        try:
-            with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), "wb") as fh:
-                fh.write(image.getbuffer())
-            f, n_frames = _open_for_writing(tmp)
-            os.replace(tmp, path)  # readers see it only now: whole, and in SWMR mode (no file lock held)
+        try:  # readers see path only once it is whole and in SWMR mode (no file lock held)
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(image.getbuffer())
+                f, n_frames = _open_for_writing(tmp)
         except BaseException:
             if f is not None:
                 f.close()
-            tmp.unlink(missing_ok=True)  # no half-written run file
             raise
         self._attach(f, n_frames, path)
 

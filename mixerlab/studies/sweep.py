@@ -44,12 +44,12 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from mixerlab.io.atomic import atomic_path
 from mixerlab.settings.errors import UsageError
 from mixerlab.analysis.stats import mean_interval, welch_difference
 from mixerlab.studies.sweep_file import FINISHED, GUARD_STOP, Job, Sweep, _flatten, load_sweep, plan, points
@@ -99,16 +99,9 @@ def _plain(value):
 
 
 def _write_json(path: Path, data) -> None:
-    """Write JSON atomically (a temporary in the same folder, then os.replace)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    """Write JSON atomically (io.atomic.atomic_path)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1))
 
 
 def _stop_with_worker() -> None:
