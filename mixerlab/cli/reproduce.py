@@ -24,7 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def handler(args: argparse.Namespace) -> int:
     """Run (or reuse) the blade and disc cases, then write the comparison report."""
-    from mixerlab.report.reproduction import IMPELLERS, write_report
+    from mixerlab.report.measures import PAPER_IMPELLERS
+    from mixerlab.report.reproduction import write_report
     from mixerlab.runner.status import run_is_complete
     from mixerlab.report.measures import analyze_run
     from mixerlab.io.bedcache import DEFAULT_DIRECTORY
@@ -33,7 +34,7 @@ def handler(args: argparse.Namespace) -> int:
 
     cell = cell_diameters(args)
     analyses = []
-    for impeller in IMPELLERS:
+    for impeller in PAPER_IMPELLERS:
         preset = f"{args.fidelity}-{impeller}-quadrants"
         run = args.runs / f"{preset}.h5"
         if not run_is_complete(run):

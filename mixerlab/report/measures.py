@@ -33,6 +33,7 @@ from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
 from mixerlab.protocol.schedule import RECOLOUR, RUN, SETTLE, duration_s, reached_end
 
 COLOURINGS = ("quadrants", "annuli")
+PAPER_IMPELLERS = ("blade", "disc")  # Sinnott & Cleary's two: the cases of `reproduce` and `bench accuracy`
 PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
                  ("blade", "quadrants"): 87.0, ("blade", "annuli"): 75.0}
 PAPER_OSCILLATION_HZ = 2.5

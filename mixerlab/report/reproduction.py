@@ -18,8 +18,6 @@ from markdown_it import MarkdownIt
 from mixerlab.report.figures import run_figures, table1_figure
 from mixerlab.report.measures import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis, analyze_run
 
-IMPELLERS = ("blade", "disc")
-
 ASSUMPTIONS = ("The paper does not give the mixer's dimensions: each run's mixer below is an assumption of its "
                "preset (see the presets' comments and docs/PRESETS.md).")
 

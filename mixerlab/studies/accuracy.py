@@ -34,6 +34,7 @@ import shlex
 from pathlib import Path
 
 from mixerlab.analysis.stats import welch_half_width
+from mixerlab.report.measures import PAPER_IMPELLERS
 from mixerlab.settings.errors import UsageError
 from mixerlab.settings.presets import resolve_preset
 from mixerlab.settings.presets import SWEEP_DIR
@@ -41,8 +42,7 @@ from mixerlab.studies.sweep import check_cluster, run_plans, write_table, write_
 from mixerlab.studies.sweep_file import GUARD_STOP, Sweep, load_sweep, plan, points
 
 FACTORS = ("dt", "kn", "precision", "size", "skin", "damping-t", "damping-n")
-IMPELLERS = ("blade", "disc")
-MIXED = tuple((impeller, colouring) for impeller in IMPELLERS for colouring in ("quadrants", "annuli"))
+MIXED = tuple((impeller, colouring) for impeller in PAPER_IMPELLERS for colouring in ("quadrants", "annuli"))
 WITHIN = 2.0  # points of % mixed
 RESOLVE = 1.0  # points: a Welch half-width that shows a setting 1 point off its reference within WITHIN
 # (heading, measure, impeller, scale, format) of the table of the other measures
@@ -91,7 +91,7 @@ def studies(factors: list[str], runs: Path, seeds: int | None, quick: bool) -> l
         change = {"seeds": seeds or (2 if quick else sweep.seeds)}
         if quick:
             change["base"] = resolve_preset("smoke").resolve()
-        for impeller in IMPELLERS:
+        for impeller in PAPER_IMPELLERS:
             fixed = {**sweep.fixed, "impeller.type": impeller}
             out.append(Study(name, impeller, dataclasses.replace(sweep, fixed=fixed, **change),
                              runs / f"{name}-{impeller}"))
@@ -170,7 +170,7 @@ def _setting(point: dict, reference: bool) -> str:
 
 def _stops(p: Points, factor: str, point: dict) -> str:
     """' (k guard stops, j failed)' of a setting over both impellers, or ''."""
-    rows = [p.get(factor, impeller, point, "wall_s") or {} for impeller in IMPELLERS]
+    rows = [p.get(factor, impeller, point, "wall_s") or {} for impeller in PAPER_IMPELLERS]
     stops, failed = sum(r.get("guard_stops", 0) for r in rows), sum(r.get("failed", 0) for r in rows)
     said = [f"{stops} guard stops"] * bool(stops) + [f"{failed} failed"] * bool(failed)
     return f" ({', '.join(said)})" if said else ""
@@ -182,7 +182,7 @@ def mixed_table(p: Points) -> str:
     out = ["| factor | setting | wall s a job, blade / disc | " + " | ".join(heads) + " | within 2 points? |",
            "|---|---|---|" + "---|" * len(heads) + "---|"]
     for factor, point, reference in p.settings():
-        walls = [p.get(factor, impeller, point, "wall_s") for impeller in IMPELLERS]
+        walls = [p.get(factor, impeller, point, "wall_s") for impeller in PAPER_IMPELLERS]
         wall = " / ".join("-" if w is None or w["mean"] is None else f"{w['mean']:.0f}" for w in walls)
         rows = {head: p.get(factor, impeller, point, _mixed(colouring))
                 for head, (impeller, colouring) in zip(heads, MIXED)}
