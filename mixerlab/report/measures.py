@@ -31,6 +31,7 @@ from mixerlab.io import read_run
 from mixerlab.analysis.bed import floor_cover, measure_bed
 from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
 from mixerlab.protocol.schedule import RECOLOUR, RUN, SETTLE, duration_s, reached_end
+from mixerlab.report.targets import run_targets
 
 COLOURINGS = ("quadrants", "annuli")
 PAPER_IMPELLERS = ("blade", "disc")  # Sinnott & Cleary's two: the cases of `reproduce` and `bench accuracy`
@@ -181,6 +182,7 @@ class RunAnalysis:
             "first_layer_cover": ([float(self.first_layer.cover[0]), float(self.first_layer.cover[-1])]
                                   if self.first_layer else []),
             "centroid_half_revolutions": self.centroid_half_revolutions(),
+            "targets": run_targets(self),
         }
 
     def centroid_half_revolutions(self) -> float:

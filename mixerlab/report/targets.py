@@ -1,0 +1,141 @@
+"""The paper's observables as targets: one function each, measured on a run's analysis, with its
+distance to the paper and one score for a mixer (issue 27).
+
+Each target is what Sinnott & Cleary (2003) report, with the line it comes from, and a tolerance
+that says how close counts as agreeing. The distance of a target is (measured - paper) / tolerance,
+so |d| <= 1 agrees. A mixer's score is the root mean square of the distances of the targets that
+were measured, each capped at MISSED (a target that far off is missed, and one noisy measure, such
+as a fully mixed blade's CoV oscillation, cannot outweigh the rest), each target weighted alike
+(the four Table 1 cells are four of the ten targets).
+
+`python -m mixerlab.report.score BLADE.h5 [DISC.h5]` prints them for runs.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+MISSED = 3.0                       # a distance past this counts as this much in the score
+CENTROID_PLATEAU_REV = (5.0, 8.0)  # Fig. 9b: "stationary for three revs" after "about five revolutions"
+CORE_BINS_R = (0.1, 0.5)           # Fig. 4: rigid "out to approximately half the mixer radius"; the centre is sparse
+RATE_SMOOTHING_REV = 0.5           # the mixing rate's running mean, in revolutions, where no oscillation was found
+
+
+def rate_peak_revolution(analysis, colouring: str = "quadrants") -> float:
+    """Revolutions after the recolour at which the mixing rate (d % mixed / d rev) is largest, after a
+    running mean over one period of the CoV's dominant oscillation (the blade's passage, which it
+    removes; RATE_SMOOTHING_REV where there is none). A running mean of width w moves the peak of a
+    rise steeper than its fall toward the fall, by at most w/2 (0.2 rev for Fig. 8's shape at 1.5
+    oscillations a revolution)."""
+    rev = analysis.revolutions
+    rate = np.asarray(analysis.series[colouring].rate_per_revolution, float)
+    step = float(np.median(np.diff(rev))) if len(rev) > 1 else math.nan
+    if not math.isfinite(step) or step <= 0:
+        return math.nan
+    ratio = oscillation_ratio(analysis)
+    period = 1.0 / ratio if math.isfinite(ratio) and ratio > 0 else RATE_SMOOTHING_REV
+    width = max(1, int(round(period / step)))
+    smooth = np.convolve(np.nan_to_num(rate), np.ones(width) / width, mode="same")
+    return float(rev[int(np.argmax(smooth))])
+
+
+def centroid_plateau(analysis) -> float:
+    """The quadrants' mean centroid radius over revolutions 5-8 after the recolour, as a fraction of R."""
+    rev = analysis.revolutions
+    inside = (rev >= CENTROID_PLATEAU_REV[0]) & (rev <= CENTROID_PLATEAU_REV[1])
+    if not inside.any():
+        return math.nan
+    mean_d = np.nanmean(analysis.centroid_radius_d[inside], axis=1)
+    return float(np.mean(mean_d) * analysis.diameter_m / analysis.shell_radius_m)
+
+
+def oscillation_ratio(analysis) -> float:
+    """The quadrant CoV's dominant oscillation over the impeller's rotation rate (paper: 2.5 Hz at 100 rpm)."""
+    hz = analysis.oscillation.get("quadrant_cov", (math.nan, math.nan))[0]
+    return hz / (abs(analysis.rpm) / 60.0) if analysis.rpm else math.nan
+
+
+def _core(analysis) -> tuple[np.ndarray, np.ndarray]:
+    r, omega = np.asarray(analysis.omega_r), np.asarray(analysis.omega) / analysis.knight_omega
+    keep = np.isfinite(omega)
+    return r[keep], omega[keep]
+
+
+def core_omega_ratio(analysis) -> float:
+    """The core's mean omega over Knight's omega_D, between 0.1 R and 0.5 R."""
+    r, w = _core(analysis)
+    inside = (r >= CORE_BINS_R[0]) & (r <= CORE_BINS_R[1])
+    return float(np.mean(w[inside])) if inside.any() else math.nan
+
+
+def core_extent(analysis, within: float = 0.1) -> float:
+    """How far out, as r / R, omega stays within `within` of omega_D, from 0.1 R outwards: the centre
+    of the first bin past 0.1 R that leaves that band (1 if none does)."""
+    r, w = _core(analysis)
+    outer = r >= CORE_BINS_R[0]
+    off = np.flatnonzero(np.abs(w[outer] - 1.0) > within)
+    return float(r[outer][off[0]]) if len(off) else 1.0
+
+
+@dataclass(frozen=True)
+class Target:
+    """One observable of the paper: what, for which impeller, the paper's value, the tolerance that
+    counts as agreeing (same units), where the paper says it, and how it is measured."""
+
+    name: str
+    impeller: str
+    paper: float
+    tolerance: float
+    source: str
+    measure: Callable[[object], float]
+
+
+def _table_1(colouring: str) -> Callable[[object], float]:
+    return lambda analysis: analysis.percent_mixed_at(colouring)
+
+
+TARGETS = (
+    Target("blade quadrants, % mixed at 13 rev", "blade", 87.0, 5.0, "Table 1", _table_1("quadrants")),
+    Target("blade annuli, % mixed at 13 rev", "blade", 75.0, 5.0, "Table 1", _table_1("annuli")),
+    Target("disc quadrants, % mixed at 13 rev", "disc", 65.0, 5.0, "Table 1", _table_1("quadrants")),
+    Target("disc annuli, % mixed at 13 rev", "disc", 7.0, 5.0, "Table 1", _table_1("annuli")),
+    Target("blade CoV oscillation / rotation rate", "blade", 1.5, 0.15,
+           "p. 151: 2.5 Hz, 'between 1 and 2 times the blade rotation rate'", oscillation_ratio),
+    Target("blade quadrant mixing rate peak [rev]", "blade", 2.5, 0.5,
+           "Fig. 8: 'a linear increase ... until about two or three revolutions'", rate_peak_revolution),
+    Target("disc quadrant mixing rate peak [rev]", "disc", 2.5, 0.5, "Fig. 8 (both curves)", rate_peak_revolution),
+    Target("blade centroid plateau, rev 5-8 [R]", "blade", 0.10, 0.03,
+           "Fig. 9b: 'stationary for three revs at about 10% of the mixer radius'", centroid_plateau),
+    Target("disc core omega / omega_D, 0.1-0.5 R", "disc", 1.0, 0.1,
+           "Fig. 4: 'a rigid body with an angular velocity of omega_D'", core_omega_ratio),
+    Target("disc rigid core extent [R]", "disc", 0.5, 0.1, "Fig. 4: 'out to approximately half the mixer radius'",
+           core_extent),
+)
+
+
+def measure_targets(analyses: dict) -> list[dict]:
+    """The targets measured on analyses (impeller -> RunAnalysis): a row each with the value, the
+    paper's and the distance (NaN where that impeller's run is missing)."""
+    rows = []
+    for target in TARGETS:
+        analysis = analyses.get(target.impeller)
+        value = float(target.measure(analysis)) if analysis is not None else math.nan
+        rows.append({"target": target.name, "impeller": target.impeller, "value": value, "paper": target.paper,
+                     "tolerance": target.tolerance, "distance": (value - target.paper) / target.tolerance,
+                     "source": target.source})
+    return rows
+
+
+def score(rows: list[dict]) -> float:
+    """Root mean square of the measured targets' distances, each capped at MISSED (each target
+    weighted alike; 1 = on average one tolerance from the paper)."""
+    d = [min(abs(r["distance"]), MISSED) for r in rows if math.isfinite(r["distance"])]
+    return math.sqrt(sum(x * x for x in d) / len(d)) if d else math.nan
+
+
+def run_targets(analysis) -> dict:
+    """The targets of one run's impeller: target name -> measured value (for the run's summary)."""
+    return {t.name: float(t.measure(analysis)) for t in TARGETS if t.impeller == analysis.impeller}

@@ -1,0 +1,61 @@
+"""The paper's observables as targets (report/targets.py), measured on analyses whose answers are known."""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mixerlab.report import targets
+
+
+def analysis(impeller="blade", **over):
+    """A run's analysis with a known answer for every target: 20 frames a revolution for 13 rev at 100 rpm."""
+    rev = np.arange(0, 13.0001, 0.05)
+    rate = np.interp(rev, [0, 2.5, 13], [0, 40, 0])  # a linear rise to 2.5 rev, then a fall (Fig. 8's shape)
+    rate = rate + 5 * np.sin(2 * np.pi * 1.5 * rev)  # and the blade's passage on top of it
+    R, d = 0.07, 0.0042
+    centroid = np.where(rev[:, None] < 5, 0.5, 0.1) * R / d * np.ones((1, 4))  # 0.1 R from rev 5 on
+    r = np.arange(0.025, 1.0, 0.05)
+    omega_d = 10.44
+    omega = np.where(r < 0.52, omega_d, 0.5 * omega_d)  # rigid out to the 0.475 bin, slow past it
+    omega[0] = np.nan  # the sparse centre
+    series = {c: SimpleNamespace(rate_per_revolution=rate) for c in ("quadrants", "annuli")}
+    base = dict(impeller=impeller, revolutions=rev, series=series, centroid_radius_d=centroid, diameter_m=d,
+                shell_radius_m=R, rpm=100.0, oscillation={"quadrant_cov": (2.5, 0.01)}, omega_r=r, omega=omega,
+                knight_omega=omega_d, percent_mixed_at=lambda c: {"quadrants": 90.0, "annuli": 70.0}[c])
+    return SimpleNamespace(**{**base, **over})
+
+
+def test_each_target_measures_its_observable():
+    a = analysis()
+    # the running mean over the ripple's period (2/3 rev) moves the peak of this 16/rev rise and 3.8/rev fall
+    # by (0.5 - 3.8/19.8) x 2/3 = 0.21 rev toward the fall; the ripple itself moves it no further
+    assert targets.rate_peak_revolution(a) == pytest.approx(2.5 + 0.21, abs=0.06)
+    assert targets.centroid_plateau(a) == pytest.approx(0.10)
+    assert targets.oscillation_ratio(a) == pytest.approx(1.5)
+    assert targets.core_omega_ratio(a) == pytest.approx(1.0)
+    assert targets.core_extent(a) == pytest.approx(0.525)  # the first bin that leaves omega_D's 10 % band
+
+
+def test_the_core_extent_follows_where_the_core_stops_turning_rigidly():
+    a = analysis()
+    a.omega = np.where(a.omega_r < 0.3, a.knight_omega, 0.2 * a.knight_omega)
+    assert targets.core_extent(a) == pytest.approx(0.325)
+    assert targets.core_omega_ratio(a) < 0.8
+
+
+def test_distances_and_the_score():
+    rows = targets.measure_targets({"blade": analysis("blade")})
+    by = {r["target"]: r for r in rows}
+    assert by["blade quadrants, % mixed at 13 rev"]["distance"] == pytest.approx((90 - 87) / 5)
+    assert by["blade annuli, % mixed at 13 rev"]["distance"] == pytest.approx((70 - 75) / 5)
+    assert math.isnan(by["disc quadrants, % mixed at 13 rev"]["value"])  # no disc run given
+    measured = [r["distance"] for r in rows if math.isfinite(r["distance"])]
+    assert len(measured) == 5
+    assert targets.score(rows) == pytest.approx(math.sqrt(np.mean(np.square(measured))))
+    rows[4]["distance"] = 26.0  # a noisy oscillation far off counts as missed, no more
+    capped = [min(abs(r["distance"]), targets.MISSED) for r in rows if math.isfinite(r["distance"])]
+    assert targets.score(rows) == pytest.approx(math.sqrt(np.mean(np.square(capped))))
+    assert targets.run_targets(analysis("disc")).keys() == {t.name for t in targets.TARGETS if t.impeller == "disc"}
