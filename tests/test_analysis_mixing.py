@@ -179,3 +179,35 @@ def test_exponential_mixing_constant_recovers_a_known_decay():
     assert 0.01 < rms < 0.03  # the noise put in
     fast, _ = exponential_mixing_constant(n, 0.3 + 1.4 * np.exp(-40 * n), np.full(n.size, 0.3))
     assert fast > 10  # mixed within the first frame: a large k, not a grid edge at the slow end
+
+
+def _blobs(n_per_class: int, gap: float, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Two classes in two cubes of side 1 [m], `gap` [m] apart along x."""
+    a = rng.uniform(0, 1, (n_per_class, 3))
+    b = rng.uniform(0, 1, (n_per_class, 3)) + [1 + gap, 0, 0]
+    return np.vstack([a, b]), np.repeat([0, 1], n_per_class)
+
+
+def test_centred_regions_give_the_segregated_limit_when_no_region_straddles_two_classes():
+    """Regions centred at grid points (the paper's local averages) overlap, but where the classes lie
+    farther apart than a region's diameter every region is pure: CoV = CoV_s, 0 % mixed."""
+    x, labels = _blobs(4000, gap=0.5, rng=np.random.default_rng(1))
+    state = mixing_state(x, labels, 0.2, n_classes=2, n_shuffles=3, seed=0, regions="centred")
+    np.testing.assert_allclose(state.cov, state.cov_s, rtol=1e-12)
+    assert abs(state.percent_mixed_mean) < 1e-9
+
+
+def test_centred_regions_of_shuffled_labels_give_the_random_limit_and_its_estimate():
+    """Labels drawn at random: about 100 % mixed (the shuffled limit's own scatter, ~1/sqrt(2K) of
+    CoV_r relative, is a few %), and the estimate for overlapping regions, (K N - M)/((N - 1) M),
+    matches the mean of the shuffles to 2 %."""
+    rng = np.random.default_rng(2)
+    x = rng.uniform(0, 1, (20000, 3))
+    labels = rng.integers(0, 4, len(x))
+    shuffled = mixing_state(x, labels, 0.2, n_classes=4, n_shuffles=20, seed=3, regions="centred")
+    estimated = mixing_state(x, labels, 0.2, n_classes=4, n_shuffles=0, regions="centred")
+    assert shuffled.n_cells_used > 500
+    np.testing.assert_allclose(estimated.cov_r, shuffled.cov_r, rtol=0.02)
+    assert abs(shuffled.percent_mixed_mean - 100) < 5
+    cells = mixing_state(x, labels, 0.2, n_classes=4, n_shuffles=0)
+    np.testing.assert_allclose(estimated.cov_r, cells.cov_r, rtol=0.25)  # similar region sizes, similar limit

@@ -12,12 +12,21 @@ Estimator (per class c, over the K used cells with particle counts n_k, N = sum 
     CoV   = S / p
 Count weighting makes the mean of f_k exactly p, so pure cells give exactly
 S^2 = p(1-p), i.e. the segregated limit CoV_s = sqrt((1-p)/p), whatever the occupancy.
+
+The regions may also be the paper's own (regions="centred"): "local averages ... calculated using
+all particles in the region centred at each grid point". Then the grid points are spaced half a
+cell apart and each region is the sphere of a cell's volume about its point, so regions overlap
+and a particle counts in about eight of them; the same estimator runs over those regions.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+REGIONS = ("cells", "centred")
 
 
 @dataclass(frozen=True)
@@ -49,20 +58,22 @@ def segregated_cov(p: np.ndarray) -> np.ndarray:
     return np.sqrt((1.0 - p) / p)
 
 
-def random_cov_estimate(p: np.ndarray, cell_counts: np.ndarray) -> np.ndarray:
-    """Expected CoV of randomly reshuffled labels: sqrt((1-p)/p * (K-1)/(N-1)).
+def random_cov_estimate(p: np.ndarray, cell_counts: np.ndarray, n_particles: int | None = None) -> np.ndarray:
+    """Expected CoV of randomly reshuffled labels: sqrt((1-p)/p * (K N - M)/((N-1) M)), with K
+    regions holding M = sum n_k particle places among N particles (M = N for disjoint cells, where
+    it is sqrt((1-p)/p * (K-1)/(N-1))).
 
-    Reshuffling draws each cell's n_k labels without replacement from N, so
-    Var(f_k) = p(1-p)/n_k * (N-n_k)/(N-1) and E[S^2] = sum_k n_k Var(f_k)/N
-    = p(1-p)(K-1)/(N-1) exactly, for any occupancy. For large N this is the
-    binomial estimate p(1-p)/n_mean with n_mean = N/K. The value returned is
-    sqrt(E[S^2])/p; the mean of the shuffled CoV lies below it by a relative
-    ~1/(4(K-1)) (Jensen), negligible next to its scatter ~1/sqrt(2(K-1)).
+    Reshuffling draws each region's n_k labels without replacement from N, so
+    Var(f_k) = p(1-p)/n_k * (N-n_k)/(N-1) and E[S^2] = sum_k n_k Var(f_k)/M exactly, for any
+    occupancy or overlap. For large N and cells this is the binomial estimate p(1-p)/n_mean with
+    n_mean = N/K. The value returned is sqrt(E[S^2])/p; the mean of the shuffled CoV lies below it
+    by a relative ~1/(4(K-1)) (Jensen), negligible next to its scatter ~1/sqrt(2(K-1)).
     """
     counts = np.asarray(cell_counts)
-    k, n = counts.size, counts.sum()
+    k, m = counts.size, counts.sum()
+    n = m if n_particles is None else n_particles
     p = np.asarray(p, dtype=float)
-    return np.sqrt((1.0 - p) / p * (k - 1) / (n - 1))
+    return np.sqrt((1.0 - p) / p * (k * n - m) / ((n - 1) * m))
 
 
 def _cell_index(x: np.ndarray, cell_size: float) -> np.ndarray:
@@ -71,10 +82,29 @@ def _cell_index(x: np.ndarray, cell_size: float) -> np.ndarray:
     return np.ravel_multi_index(ijk.T, ijk.max(axis=0) + 1)
 
 
-def _fraction_and_variance(cell: np.ndarray, labels: np.ndarray, n_cells: int, n_classes: int):
-    """Class fractions p and count-weighted variance S^2 of the cell fractions about p, per class."""
-    flat = np.bincount(cell * n_classes + labels, minlength=n_cells * n_classes)
-    counts = flat.reshape(n_cells, n_classes)  # particles of each class per cell
+def _regions(x: np.ndarray, cell_size: float, regions: str) -> sparse.csr_matrix:
+    """(regions, N) incidence of particles in the regions: cubic cells of side cell_size, or the
+    spheres of a cell's volume centred at grid points half a cell apart."""
+    n = len(x)
+    if regions == "cells":
+        _, cell = np.unique(_cell_index(x, cell_size), return_inverse=True)
+        return sparse.csr_matrix((np.ones(n), (cell.ravel(), np.arange(n))), shape=(int(cell.max()) + 1, n))
+    if regions != "centred":
+        raise ValueError(f"regions = {regions!r}: allowed {', '.join(REGIONS)}")
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    axes = [np.arange(a, b + 0.25 * cell_size, 0.5 * cell_size) for a, b in zip(lo, hi)]
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    members = cKDTree(x).query_ball_point(points, cell_size * (3.0 / (4.0 * np.pi)) ** (1.0 / 3.0))
+    rows = np.repeat(np.arange(len(points)), [len(m) for m in members])
+    cols = np.concatenate([np.asarray(m, np.int64) for m in members])
+    return sparse.csr_matrix((np.ones(len(cols)), (rows, cols)), shape=(len(points), n))
+
+
+def _fraction_and_variance(incidence: sparse.csr_matrix, labels: np.ndarray, n_classes: int):
+    """Class fractions p and count-weighted variance S^2 of the region fractions about p, per class."""
+    onehot = sparse.csr_matrix((np.ones(len(labels)), (np.arange(len(labels)), labels)),
+                               shape=(len(labels), n_classes))
+    counts = (incidence @ onehot).toarray()  # particles of each class per region
     n_k = counts.sum(axis=1, keepdims=True)
     p = counts.sum(axis=0) / n_k.sum()
     s2 = (n_k * (counts / n_k - p) ** 2).sum(axis=0) / n_k.sum()
@@ -89,8 +119,10 @@ def mixing_state(
     min_count: int = 10,
     n_shuffles: int = 5,
     seed: int | np.random.Generator | None = None,
+    regions: str = "cells",
 ) -> MixingState:
-    """Mixing indices of one frame on a grid of cubic cells of side cell_size [m].
+    """Mixing indices of one frame on a grid of cubic cells of side cell_size [m] (or, with
+    regions="centred", the overlapping spheres of the module docstring).
 
     x: positions (N, 3) [m]; labels: (N,) classes 0..n_classes-1 (negative labels,
     i.e. uncoloured particles, are ignored); n_classes defaults to labels.max()+1.
@@ -106,27 +138,25 @@ def mixing_state(
     x, labels = x[coloured], labels[coloured].astype(np.int64)
     n_classes = int(labels.max()) + 1 if n_classes is None else n_classes
 
-    _, cell, n_per_cell = np.unique(_cell_index(x, cell_size), return_inverse=True, return_counts=True)
-    used_cells = n_per_cell >= min_count
-    used = used_cells[cell]
-    cell = np.cumsum(used_cells)[cell[used]] - 1  # compact indices 0..K-1 of the used cells
-    labels = labels[used]
-    n_cells = int(used_cells.sum())
-    counts = n_per_cell[used_cells]
+    incidence = _regions(x, cell_size, regions)
+    n_per_cell = np.asarray(incidence.sum(axis=1)).ravel()
+    incidence = incidence[n_per_cell >= min_count]  # the used regions
+    inside = np.asarray(incidence.sum(axis=0)).ravel() > 0
+    incidence, labels = incidence[:, inside], labels[inside]  # the particles in them
+    n_cells = incidence.shape[0]
+    counts = n_per_cell[n_per_cell >= min_count]
 
     with np.errstate(divide="ignore", invalid="ignore"):
-        p, s2 = _fraction_and_variance(cell, labels, n_cells, n_classes)
+        p, s2 = _fraction_and_variance(incidence, labels, n_classes)
         cov = np.sqrt(s2) / p
         cov_s = segregated_cov(p)
         if n_shuffles > 0:
             rng = np.random.default_rng(seed)
-            shuffled_s2 = [
-                _fraction_and_variance(cell, rng.permutation(labels), n_cells, n_classes)[1]
-                for _ in range(n_shuffles)
-            ]
+            shuffled_s2 = [_fraction_and_variance(incidence, rng.permutation(labels), n_classes)[1]
+                           for _ in range(n_shuffles)]
             cov_r = np.mean(np.sqrt(shuffled_s2), axis=0) / p
         else:
-            cov_r = random_cov_estimate(p, counts)
+            cov_r = random_cov_estimate(p, counts, len(labels))
         percent = 100.0 * (cov_s - cov) / (cov_s - cov_r)
         s0 = p * (1.0 - p)
         lacey = (s0 - s2) / (s0 - s0 / counts.mean())

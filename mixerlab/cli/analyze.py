@@ -1,4 +1,4 @@
-"""`mixerlab analyze RUN.h5 [--out DIR] [--json] [--cell-diameters D]`: the paper's figures and a report
+"""`mixerlab analyze RUN.h5 [--out DIR] [--json] [--cell-diameters D] [--cov-regions cells|centred]`: the paper's figures and a report
 of one run file. Imports no Taichi."""
 from __future__ import annotations
 
@@ -7,21 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from mixerlab.cli.subcommand import Subcommand
+from mixerlab.cli.subcommand import Subcommand, existing_run_file
 from mixerlab.settings.errors import UsageError
-
-
-def _run_file(text: str) -> Path:
-    """The path of an existing HDF5 file; anything else is a one-line UsageError."""
-    import h5py
-
-    path = Path(text)
-    if not path.is_file():
-        raise UsageError(f"run file '{text}' not found (give the .h5 written by mixerlab run)")
-    if not h5py.is_hdf5(path):
-        hint = "; a .toml preset is run with `mixerlab run`" if path.suffix == ".toml" else ""
-        raise UsageError(f"run file '{text}' is not an HDF5 file (give the .h5 written by mixerlab run{hint})")
-    return path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,6 +16,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None, help="folder for the figures and report (default RUN-report/)")
     p.add_argument("--json", action="store_true", help="print the summary numbers as JSON")
     add_grid(p)
+    p.add_argument("--cov-regions", choices=("cells", "centred"), default="cells",
+                   help="the CoV's regions: disjoint cubic cells (default), or the paper's 'region centred at each "
+                        "grid point' (spheres of a cell's volume, points half a cell apart)")
 
 
 def add_grid(p: argparse.ArgumentParser) -> None:
@@ -45,10 +35,10 @@ def cell_diameters(args: argparse.Namespace) -> float:
 def handler(args: argparse.Namespace) -> int:
     from mixerlab.report.reproduction import analyze
 
-    run = _run_file(args.run)
+    run = existing_run_file(args.run)
     out = args.out or run.with_name(run.stem + "-report")
     try:
-        summary = analyze(run, out, cell_diameters(args))
+        summary = analyze(run, out, cell_diameters(args), args.cov_regions)
     except (KeyError, ValueError, OSError) as exc:
         raise UsageError(f"run file '{run}': cannot be analysed: {exc}") from None
     print(json.dumps(summary, indent=2, default=float) if args.json else f"wrote {out}/report.md and report.html")

@@ -114,6 +114,7 @@ class RunAnalysis:
     quadrant_labels: np.ndarray | None = None  # (N,) each particle's quadrant, 0..3, set at the recolour
     settled_bed: tuple[float, float] = (math.nan, math.nan)  # depth [m], solids fraction at the end of settling
     cell_diameters: float = 3.5       # the CoV grid's cell size in mean particle diameters
+    cov_regions: str = "cells"        # the CoV's regions: cubic cells, or spheres centred at grid points
     load: ImpellerLoad | None = None  # None when the run file has no impeller torque
     guard_stop: dict | None = None    # {"t" [s], "step", "diagnosis"} when a stability guard stopped the run
     peak_overlap: tuple[float, float] = (math.nan, math.nan)  # largest overlap / contact diameter, its time [s]
@@ -154,7 +155,7 @@ class RunAnalysis:
         return {
             "name": self.name, "impeller": self.impeller, "rpm": self.rpm, "shell_radius_m": self.shell_radius_m,
             "complete": self.complete, "status": self.status, "mixer": self.mixer,
-            "cell_diameters": self.cell_diameters,
+            "cell_diameters": self.cell_diameters, "cov_regions": self.cov_regions,
             "end_s": self.end_s, "protocol_end_s": self.protocol_end_s,
             "revolutions_after_recolour": float(self.revolutions[-1]),
             "table_1_at_revolutions": self.revolutions_at(),
@@ -194,7 +195,7 @@ class RunAnalysis:
 
 
 def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffles: int = 5,
-                omega_window_s: float = 4.0, seed: int = 0) -> RunAnalysis:
+                omega_window_s: float = 4.0, seed: int = 0, regions: str = "cells") -> RunAnalysis:
     """Measure a run file from its recolour frame on (see the module docstring)."""
     run = read_run(path)
     params = run.parameters
@@ -213,7 +214,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     revolutions = t * abs(rpm) / 60.0
     cell = cell_diameters * diameter
     states = {c: [mixing_state(run.positions[k].astype(np.float64), labels[c], cell, COLOUR_CLASSES, min_count,
-                               n_shuffles, seed) for k in frames] for c in COLOURINGS}
+                               n_shuffles, seed, regions) for k in frames] for c in COLOURINGS}
     series = {c: _series(st, t, rpm) for c, st in states.items()}
     centroid = np.array([centroid_radius_in_diameters(run.positions[k].astype(np.float64), labels["quadrants"],
                                                       COLOUR_CLASSES, diameter) for k in frames])
@@ -231,7 +232,7 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     analysis.mixer = describe_mixer(params, run.n_particles)
     analysis.path, analysis.recolour_frame, analysis.quadrant_labels = str(path), start, labels["quadrants"]
     analysis.settled_bed = _settled_bed(run)
-    analysis.cell_diameters = cell_diameters
+    analysis.cell_diameters, analysis.cov_regions = cell_diameters, regions
     analysis.load = _impeller_load(run, start)
     analysis.guard_stop = run.stop
     analysis.peak_overlap = _peak_overlap(run)

@@ -24,8 +24,9 @@ ASSUMPTIONS = ("The paper does not give the mixer's dimensions: each run's mixer
 
 def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
     s = a.summary()
+    regions = "cubic cells" if a.cov_regions == "cells" else "spheres centred at grid points, of the volume of cubes"
     lines = [f"## {a.name} ({a.impeller}, {a.rpm:g} rpm)", "", f"Mixer: {a.mixer}.", "",
-             f"CoV grid: cubic cells of {a.cell_diameters:g} mean particle diameters "
+             f"CoV grid: {regions} of {a.cell_diameters:g} mean particle diameters "
              f"({1e3 * a.cell_diameters * a.diameter_m:.3g} mm).", "",
              *([] if a.complete else [f"**{a.status}**: every value below is at the end of what was run.", ""]),
              f"{s['revolutions_after_recolour']:.1f} revolutions after the recolour.", "",
@@ -111,10 +112,10 @@ def markdown_page(text: str, folder: Path, title: str) -> str:
             f"<style>{style}</style></head><body>{md.renderer.render(tokens, md.options, {})}</body></html>")
 
 
-def analyze(run_path: Path, out: Path, cell_diameters: float = 3.5) -> dict:
+def analyze(run_path: Path, out: Path, cell_diameters: float = 3.5, regions: str = "cells") -> dict:
     """`mixerlab analyze`: figures and report of one run file (CoV grid cells of cell_diameters mean
     particle diameters); returns its summary."""
-    analysis = analyze_run(run_path, cell_diameters)
+    analysis = analyze_run(run_path, cell_diameters, regions=regions)
     write_report([analysis], out, f"MixerLab analysis of {run_path.name}")
     return analysis.summary()
 
