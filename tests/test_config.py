@@ -138,7 +138,7 @@ def test_classroom_and_smoke_sizes():
 def test_presets_doc_is_generated_from_the_config():
     doc = presets_doc.DOC.read_text()
     assert doc == presets_doc.generate(), "docs/PRESETS.md is stale: run python -m mixerlab.report.preset_docs"
-    for key, _, _ in presets_doc._rows(Config):
+    for key, _, _ in presets_doc.config_keys(Config):
         assert f"`{key}`" in doc
 
 

@@ -13,7 +13,7 @@ from mixerlab.model.frame import Frame
 from mixerlab.io import writer as writer_module
 from mixerlab.io.lock import RunFileLocked
 from mixerlab.io.repair import rebuild_run
-from mixerlab.io.runfile import _series, count_frames, read_run, run_provenance
+from mixerlab.io.runfile import count_frames, per_frame_datasets, read_run, run_provenance
 from mixerlab.io.writer import RunWriter, clear_writer_flags
 
 N = 4
@@ -238,7 +238,7 @@ def test_a_write_failure_raises_once_and_keeps_the_complete_frames(tmp_path):
 def frame_ends(path) -> list[int]:
     """For each complete frame of a run file, the byte offset where the last of its data ends."""
     with h5py.File(path, "r", swmr=True) as f:
-        series = _series(f)
+        series = per_frame_datasets(f)
         chunks = [[ds.id.get_chunk_info_by_coord((k, *[0] * (ds.ndim - 1))) for ds in series]
                   for k in range(count_frames(f))]
     return [max(c.byte_offset + c.size for c in frame) for frame in chunks]

@@ -8,8 +8,7 @@ import json
 import math
 from pathlib import Path
 
-from mixerlab.cli.analyze import _run_file
-from mixerlab.cli.subcommand import Subcommand
+from mixerlab.cli.subcommand import Subcommand, existing_run_file
 from mixerlab.settings.errors import UsageError
 
 
@@ -21,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def handler(args: argparse.Namespace) -> int:
     from mixerlab.runner.status import run_status
 
-    paths = [_run_file(str(p)) for text in args.runs for p in _run_files(Path(text))]  # all checked first
+    paths = [existing_run_file(str(p)) for text in args.runs for p in _run_files(Path(text))]  # all checked first
     rows = []
     for path in paths:
         try:

@@ -14,7 +14,8 @@ import numpy as np
 from mixerlab.model.frame import Frame
 
 from mixerlab.io.atomic import atomic_path
-from mixerlab.io.runfile import _BUILTIN_OBSERVABLES, _PARTICLES, _STEP, _TIME, _open_stopped, _series, count_frames
+from mixerlab.io.runfile import (BUILTIN_OBSERVABLES, PARTICLES, STEP, TIME, count_frames, open_stopped,
+                                 per_frame_datasets)
 from mixerlab.io.writer import RunWriter
 
 
@@ -30,11 +31,11 @@ def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
     path = Path(path)
     with ExitStack() as stack:
         try:
-            f, size = stack.enter_context(_open_stopped(path))
-            n, radius = count_frames(f), f[f"{_PARTICLES}/radius"][:]
+            f, size = stack.enter_context(open_stopped(path))
+            n, radius = count_frames(f), f[f"{PARTICLES}/radius"][:]
             header = {"parameters": json.loads(f["parameters"].attrs["config_json"]),
                       "provenance": json.loads(f.attrs["provenance_json"]),
-                      "observables": [name for name in f["observables"] if name not in _BUILTIN_OBSERVABLES]}
+                      "observables": [name for name in f["observables"] if name not in BUILTIN_OBSERVABLES]}
         except (OSError, RuntimeError, KeyError) as exc:
             raise ValueError(str(exc)) from None
         with atomic_path(path) as tmp:
@@ -56,14 +57,13 @@ def rebuild_run(path: str | os.PathLike, *, after_step: int) -> int:
 def _stored_frame(f: h5py.File, i: int, radius: np.ndarray, size: int) -> tuple[Frame, dict[str, float]]:
     """(frame i, its extra observables); ValueError if its data is not wholly in the file's first size
     bytes (a truncated file reads as zeros past its end, without an error)."""
-    series = _series(f)
-    for ds in series:
+    for ds in per_frame_datasets(f):
         info = ds.id.get_chunk_info_by_coord((i, *[0] * (ds.ndim - 1)))
         if info.byte_offset is None or info.byte_offset + info.size > size:
             raise ValueError(f"frame {i} of {ds.name} is not in the file")
-    p = f[_PARTICLES]
+    p = f[PARTICLES]
     obs = {name: float(g["value"][i]) for name, g in f["observables"].items()}
-    frame = Frame(t=float(f[_TIME][i]), step=int(f[_STEP][i]), x=p["position/value"][i], v=p["velocity/value"][i],
+    frame = Frame(t=float(f[TIME][i]), step=int(f[STEP][i]), x=p["position/value"][i], v=p["velocity/value"][i],
                   omega=p["angular_velocity/value"][i], radius=radius, labels=p["label/value"][i],
                   impeller_angle=obs.pop("impeller_angle"), rpm=obs.pop("rpm"))
     return frame, obs

@@ -48,12 +48,14 @@ from mixerlab.model.frame import Frame
 
 FORMAT = "mixerlab-run"
 FORMAT_VERSION = 1
-_PARTICLES = "particles/all"
-_STEP = f"{_PARTICLES}/position/step"
-_TIME = f"{_PARTICLES}/position/time"
-_VECTORS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-1"}
-_BUILTIN_OBSERVABLES = {"impeller_angle": "rad", "rpm": "rev min-1"}
-_SCALAR_CHUNK = 1024
+# the layout above, shared with writer.py and repair.py: paths, the vectors' and built-in observables' units
+# (H5MD unit strings), and the chunk length [frames] of a scalar series
+PARTICLES = "particles/all"
+STEP = f"{PARTICLES}/position/step"
+TIME = f"{PARTICLES}/position/time"
+VECTORS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-1"}
+BUILTIN_OBSERVABLES = {"impeller_angle": "rad", "rpm": "rev min-1"}
+SCALAR_CHUNK = 1024
 STOP_ATTR = "stop_json"
 
 
@@ -104,7 +106,7 @@ class Run:
     def labels_at(self, i: int) -> np.ndarray:
         """(N,) int32 labels of frame i."""
         with open_run_h5(self.path) as f:
-            return f[f"{_PARTICLES}/label/value"][self._index(i)]
+            return f[f"{PARTICLES}/label/value"][self._index(i)]
 
     def frame(self, i: int) -> Frame:
         """Frame i (negative indices count from the end)."""
@@ -124,10 +126,10 @@ class Run:
 
     def _read_all(self, element: str) -> np.ndarray:
         with open_run_h5(self.path) as f:
-            return f[f"{_PARTICLES}/{element}/value"][: self.n_frames]
+            return f[f"{PARTICLES}/{element}/value"][: self.n_frames]
 
     def _frame(self, f: h5py.File, i: int) -> Frame:
-        p = f[_PARTICLES]
+        p = f[PARTICLES]
         return Frame(t=float(self.times[i]), step=int(self.steps[i]), x=p["position/value"][i],
                      v=p["velocity/value"][i], omega=p["angular_velocity/value"][i],
                      radius=self.radius.copy(), labels=p["label/value"][i],
@@ -140,8 +142,8 @@ def read_run(path: str | os.PathLike) -> Run:
     with open_run_h5(path) as f:
         n = count_frames(f)
         obs = {name: g["value"][:n] for name, g in f["observables"].items()}
-        return Run(path=path, n_frames=n, times=f[_TIME][:n], steps=f[_STEP][:n],
-                   radius=f[f"{_PARTICLES}/radius"][:], impeller_angle=obs.pop("impeller_angle"),
+        return Run(path=path, n_frames=n, times=f[TIME][:n], steps=f[STEP][:n],
+                   radius=f[f"{PARTICLES}/radius"][:], impeller_angle=obs.pop("impeller_angle"),
                    rpm=obs.pop("rpm"), observables=obs,
                    parameters=json.loads(f["parameters"].attrs["config_json"]),
                    provenance=json.loads(f.attrs["provenance_json"]),
@@ -152,7 +154,7 @@ def open_run_h5(path: str | os.PathLike) -> h5py.File:
     """Open a MixerLab run file read-only as an SWMR reader; ValueError if it is not one."""
     f = h5py.File(path, "r", libver="latest", swmr=True)
     try:
-        _check_format(f, path)
+        check_format(f, path)
     except ValueError:
         f.close()
         raise
@@ -162,22 +164,22 @@ def open_run_h5(path: str | os.PathLike) -> h5py.File:
 def run_provenance(path: str | os.PathLike) -> dict:
     """The provenance of a run file no process is writing, also of one truncated by a full disk;
     unlike read_run it fails at once on damaged metadata (an SWMR reader retries it for hours)."""
-    with _open_stopped(Path(path)) as (f, _):
+    with open_stopped(Path(path)) as (f, _):
         return json.loads(f.attrs["provenance_json"])
 
 
 def run_parameters(path: str | os.PathLike) -> dict:
     """The resolved config a run file was started with (as run_provenance, of a file no process writes)."""
-    with _open_stopped(Path(path)) as (f, _):
+    with open_stopped(Path(path)) as (f, _):
         return json.loads(f["parameters"].attrs["config_json"])
 
 
 def count_frames(f: h5py.File) -> int:
     """Number of complete frames: the shortest per-frame dataset."""
-    return min(ds.shape[0] for ds in _series(f))
+    return min(ds.shape[0] for ds in per_frame_datasets(f))
 
 
-def _series(f: h5py.File) -> list[h5py.Dataset]:
+def per_frame_datasets(f: h5py.File) -> list[h5py.Dataset]:
     """Every per-frame dataset (first axis unlimited), each once."""
     found = []
     f.visititems(lambda _, obj: found.append(obj)
@@ -185,7 +187,8 @@ def _series(f: h5py.File) -> list[h5py.Dataset]:
     return found
 
 
-def _check_format(f: h5py.File, path) -> None:
+def check_format(f: h5py.File, path) -> None:
+    """ValueError unless f is a MixerLab run file of a format version this MixerLab reads."""
     if f.attrs.get("mixerlab_format") != FORMAT:
         raise ValueError(f"{path} is not a MixerLab run file")
     if f.attrs["mixerlab_format_version"] > FORMAT_VERSION:
@@ -194,12 +197,12 @@ def _check_format(f: h5py.File, path) -> None:
 
 
 @contextmanager
-def _open_stopped(path: Path) -> Iterator[tuple[h5py.File, int]]:
+def open_stopped(path: Path) -> Iterator[tuple[h5py.File, int]]:
     """(file, bytes really in it): a run file no process writes, opened read-only as h5clear opens one
     (stopped_fapl: its writer flags and a truncation ignored), without SWMR."""
     size = path.stat().st_size
     with open_stopped_h5(path, h5py.h5f.ACC_RDONLY, stopped_fapl(skip_eof_check=True)) as f:
-        _check_format(f, path)
+        check_format(f, path)
         yield f, size
 
 

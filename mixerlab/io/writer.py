@@ -15,9 +15,9 @@ from mixerlab.model.frame import Frame
 
 from mixerlab.io.atomic import atomic_path
 from mixerlab.io.lock import RunFileLocked
-from mixerlab.io.runfile import (_BUILTIN_OBSERVABLES, _PARTICLES, _SCALAR_CHUNK, _STEP, _TIME, _VECTORS,
-                                 FORMAT, FORMAT_VERSION, STOP_ATTR, _check_format, _series, count_frames,
-                                 open_stopped_h5, stopped_fapl)
+from mixerlab.io.runfile import (BUILTIN_OBSERVABLES, FORMAT, FORMAT_VERSION, PARTICLES, SCALAR_CHUNK, STEP, STOP_ATTR,
+                                 TIME, VECTORS, check_format, count_frames, open_stopped_h5, per_frame_datasets,
+                                 stopped_fapl)
 
 
 class RunWriter:
@@ -36,10 +36,10 @@ class RunWriter:
         if radius.ndim != 1 or radius.size == 0:
             raise ValueError(f"radius must be a non-empty (N,) array, got shape {radius.shape}")
         names = list(observables)
-        bad = [n for n in names if not n or "/" in n or n in _BUILTIN_OBSERVABLES]
+        bad = [n for n in names if not n or "/" in n or n in BUILTIN_OBSERVABLES]
         if bad or len(set(names)) != len(names):
             raise ValueError(f"observable names must be unique, non-empty, without '/' and not "
-                             f"{sorted(_BUILTIN_OBSERVABLES)}: {names}")
+                             f"{sorted(BUILTIN_OBSERVABLES)}: {names}")
         reserved = {"provenance_json", "mixerlab_format", "mixerlab_format_version"} & provenance.keys()
         if reserved:
             raise ValueError(f"provenance keys {sorted(reserved)} are reserved")
@@ -75,14 +75,14 @@ class RunWriter:
         self._failed = False
         self.path = path
         self.n_frames = n_frames
-        self.n_particles = int(f[f"{_PARTICLES}/radius"].shape[0])
-        self._particles = {name: f[f"{_PARTICLES}/{name}/value"] for name in (*_VECTORS, "label")}
+        self.n_particles = int(f[f"{PARTICLES}/radius"].shape[0])
+        self._particles = {name: f[f"{PARTICLES}/{name}/value"] for name in (*VECTORS, "label")}
         self._observables = {name: g["value"] for name, g in f["observables"].items()}
 
     @property
     def observables(self) -> list[str]:
         """Names of the extra observables accepted by write_frame."""
-        return [n for n in self._observables if n not in _BUILTIN_OBSERVABLES]
+        return [n for n in self._observables if n not in BUILTIN_OBSERVABLES]
 
     def write_frame(self, frame: Frame, observables: dict[str, float] | None = None) -> None:
         """Append one frame, then flush. Observables not given are written as NaN."""
@@ -99,7 +99,7 @@ class RunWriter:
         rows = [(self._particles["position"], frame.x), (self._particles["velocity"], frame.v),
                 (self._particles["angular_velocity"], frame.omega), (self._particles["label"], frame.labels)]
         rows += [(ds, obs.get(name, np.nan)) for name, ds in self._observables.items()]
-        rows += [(self._f[_STEP], frame.step), (self._f[_TIME], frame.t)]  # step/time last
+        rows += [(self._f[STEP], frame.step), (self._f[TIME], frame.t)]  # step/time last
         i = self.n_frames
         try:
             for ds, value in rows:
@@ -163,13 +163,13 @@ def _open_for_writing(path: Path, after_step: int | None = None, stopped: bool =
     docstring), cut to its complete frames with step <= after_step; stopped: as _open_read_write."""
     f = _open_read_write(path, stopped=stopped, rdcc_nbytes=0)
     try:
-        _check_format(f, path)
+        check_format(f, path)
         if STOP_ATTR in f.attrs:
             del f.attrs[STOP_ATTR]  # resumed: no longer stopped
         n = count_frames(f)
         if after_step is not None:
-            n = int(np.searchsorted(f[_STEP][:n], after_step, side="right"))
-        for ds in _series(f):
+            n = int(np.searchsorted(f[STEP][:n], after_step, side="right"))
+        for ds in per_frame_datasets(f):
             ds.resize(n, axis=0)
         f.swmr_mode = True
     except BaseException:
@@ -204,14 +204,14 @@ def _create_layout(f: h5py.File, radius: np.ndarray, parameters: dict, provenanc
     params.attrs["config_json"] = json.dumps(parameters, default=_json_default)
     _write_nested(params, parameters)
 
-    particles = f.create_group(_PARTICLES)
+    particles = f.create_group(PARTICLES)
     box = particles.create_group("box")
     box.attrs["dimension"] = 3
     box.attrs["boundary"] = ["none"] * 3
     particles.create_dataset("radius", data=radius).attrs["unit"] = "m"
     particles.create_dataset("id", data=np.arange(n, dtype=np.int32))
-    step = f.create_dataset(_STEP, (0,), maxshape=(None,), chunks=(_SCALAR_CHUNK,), dtype=np.int64)
-    time = f.create_dataset(_TIME, (0,), maxshape=(None,), chunks=(_SCALAR_CHUNK,), dtype=np.float64)
+    step = f.create_dataset(STEP, (0,), maxshape=(None,), chunks=(SCALAR_CHUNK,), dtype=np.int64)
+    time = f.create_dataset(TIME, (0,), maxshape=(None,), chunks=(SCALAR_CHUNK,), dtype=np.float64)
     time.attrs["unit"] = "s"
 
     def series(group: str, tail: tuple, dtype, chunks: tuple, unit: str | None) -> None:
@@ -222,11 +222,11 @@ def _create_layout(f: h5py.File, radius: np.ndarray, parameters: dict, provenanc
         if "step" not in g:
             g["step"], g["time"] = step, time  # hard links
 
-    for name, unit in _VECTORS.items():
-        series(f"{_PARTICLES}/{name}", (n, 3), np.float32, (1, n, 3), unit)
-    series(f"{_PARTICLES}/label", (n,), np.int32, (1, n), None)
-    for name in (*_BUILTIN_OBSERVABLES, *observables):
-        series(f"observables/{name}", (), np.float64, (_SCALAR_CHUNK,), _BUILTIN_OBSERVABLES.get(name))
+    for name, unit in VECTORS.items():
+        series(f"{PARTICLES}/{name}", (n, 3), np.float32, (1, n, 3), unit)
+    series(f"{PARTICLES}/label", (n,), np.int32, (1, n), None)
+    for name in (*BUILTIN_OBSERVABLES, *observables):
+        series(f"observables/{name}", (), np.float64, (SCALAR_CHUNK,), BUILTIN_OBSERVABLES.get(name))
 
 
 def _write_nested(group: h5py.Group, config: dict) -> None:

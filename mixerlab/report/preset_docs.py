@@ -159,13 +159,13 @@ steps through the stages below; a frame's `stage` observable is the index in
 """
 
 
-def _rows(cls, prefix: str = ""):
+def config_keys(cls, prefix: str = ""):
     """(dotted key, type name, default) of every leaf field of a config dataclass."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         value = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         if dataclasses.is_dataclass(hints[f.name]):
-            yield from _rows(hints[f.name], f"{prefix}{f.name}.")
+            yield from config_keys(hints[f.name], f"{prefix}{f.name}.")
         else:
             yield f"{prefix}{f.name}", hints[f.name].__name__, value
 
@@ -186,7 +186,7 @@ def _toml(value) -> str:
 
 
 def settings_table() -> str:
-    rows = list(_rows(Config))
+    rows = list(config_keys(Config))
     keys = {key for key, _, _ in rows}
     used = keys | {".".join([k.split(".")[0], "*", k.split(".")[2]]) for k in keys if k.count(".") == 2}
     stale = sorted(set(DESCRIPTIONS) - used)

@@ -52,7 +52,7 @@ from pathlib import Path
 from mixerlab.io.atomic import atomic_path
 from mixerlab.settings.errors import UsageError
 from mixerlab.analysis.stats import mean_interval, welch_difference
-from mixerlab.studies.sweep_file import FINISHED, GUARD_STOP, Job, Sweep, _flatten, load_sweep, plan, points
+from mixerlab.studies.sweep_file import FINISHED, GUARD_STOP, Job, Sweep, flatten, load_sweep, plan, points
 
 try:
     _PRCTL = ctypes.CDLL(None, use_errno=True).prctl  # Linux
@@ -132,7 +132,7 @@ def run_job(job: Job) -> dict:
             record |= {"particles": frames.n_particles, "steps": steps,
                        "particle_steps_per_s": frames.n_particles * steps / wall}
         if outcome == "ok":
-            measures = _flatten(analyze_run(run).summary())
+            measures = flatten(analyze_run(run).summary())
             record |= {k: v for k, v in measures.items() if k not in record}
     except (OSError, KeyError, ValueError) as exc:
         record |= {"outcome": "failed", "diagnosis": f"cannot measure {run.name}: {exc}"}

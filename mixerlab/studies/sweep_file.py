@@ -67,12 +67,13 @@ def resolve_sweep(text: str) -> Path:
     return named
 
 
-def _flatten(table: dict, prefix: str = "") -> dict:
-    """{"a": {"b": 1}} -> {"a.b": 1}: dotted keys may be written quoted or as TOML tables."""
+def flatten(table: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} -> {"a.b": 1}: a sweep file's dotted keys (written quoted or as TOML tables), and a
+    run summary's nested measures (studies.sweep)."""
     flat = {}
     for key, value in table.items():
         if isinstance(value, dict):
-            flat.update(_flatten(value, f"{prefix}{key}."))
+            flat.update(flatten(value, f"{prefix}{key}."))
         else:
             flat[prefix + key] = value
     return flat
@@ -121,7 +122,7 @@ def load_sweep(text: str) -> Sweep:
     for table in ("set", "axes", "reference"):
         if not isinstance(data.get(table, {}), dict):
             raise UsageError(f"{path}: '{table}' must be a table of setting = value")
-        tables[table] = _flatten(data.get(table, {}))
+        tables[table] = flatten(data.get(table, {}))
     fixed, axes, reference = tables["set"], tables["axes"], tables["reference"]
     _check_values(str(path), "set", fixed, lists=False)
     _check_values(str(path), "axes", axes, lists=True)
