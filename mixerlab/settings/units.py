@@ -1,4 +1,9 @@
-"""Unit conversions done in one place."""
+"""Unit conversions done in one place, and the one way a name carries its unit: as a suffix of the
+unit's symbols, where symbols that multiply run together and a `_` comes before each one that divides.
+So `radius_m` [m], `impeller_torque_Nm` [N m], `stiffness_n_N_m` [N/m], `max_speed_m_s` [m/s],
+`gravity_m_s2` [m/s^2], `density_kg_m3` [kg/m^3], `omega_core_rad_s` [rad/s]; a count per unit says
+`_per_` (`ramp_rpm_per_s`, `particle_steps_per_s`). Config keys, run-file observables and summary
+keys all follow it."""
 import math
 
 
