@@ -162,7 +162,7 @@ def test_resume_of_a_finished_run_changes_nothing(reference, tmp_path):
 
 def test_simulation_failure_exits_1_with_the_diagnosis(tmp_path):
     out = tmp_path / "blown.h5"
-    done = _run(SMOKE, "--out", out, "--set", "protocol.settle_s=0", "--set", "impeller.rpm=200000", *QUIET)
+    done = _run(SMOKE, "--out", out, "--set", "protocol.settle_s=0", "--set", "impeller.rpm=3500", *QUIET)  # under the tip limit (3548)
     assert done.returncode == 1 and done.stderr.startswith("mixerlab run: simulation failed: ")
     assert done.stderr.count("\n") == 1 and "particle" in done.stderr
     assert read_run(out).n_frames >= 1
