@@ -1,7 +1,7 @@
 """Particle-particle contact forces, each pair once, gathered without atomics on floats (so runs
 are bit-identical at any thread count).
 
-m (Model) and s (State) as in mixerlab/simulator.py. The list row of particle i holds the partners
+m (Model) and s (State) as in mixerlab/engine/fields.py. The list row of particle i holds the partners
 of the pairs it owns (each pair is in one row, neighbours.build_lists):
 s.nbr[cur, i, :s.nbr_n[cur, i]]; s.xi[cur, i, a] is the tangential spring of slot a [m], seen from
 i. Bit a % 32 of s.touch[i, a // 32] is set when slot a touches (at the last pass, or may: the
