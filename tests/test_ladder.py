@@ -20,7 +20,7 @@ def test_ladder_puts_the_rungs_side_by_side():
     blade = lines["| Table 1, blade quadrants: % mixed after 13 rev (from the recolour state)"]
     assert "| 87 % | 93 % (92 %) | 80 % (79 %) (incomplete, 6.6 rev) | not run |" in blade
     assert "9.00 rad/s = 0.90" in lines["| disc: rigid core omega (r < R/2) / Knight's omega_D"]
-    assert "| 0.40 |" in lines["| disc: omega at r = 0.9 R / omega_D"]
+    assert "| 0.40 |" in lines["| disc: omega over 0.85 R < r < 0.90 R / omega_D"]
     layers = lines["| disc: core omega of the first / second layer of particles / omega_D; the first's spin about r [rad/s]"]
     assert "| rigid core | 0.85 / 0.70; 42.2 | 0.85 / 0.70; 42.2 | not run |" in layers
     assert "12, 0.13" in lines["| blade: mean torque [mN m], power [W] in the run stage"]

@@ -63,7 +63,7 @@ def rows(runs: dict[str, dict[str, dict]]) -> list[tuple[str, str, list[str]]]:
     out.append(line("disc: rigid core omega (r < R/2) / Knight's omega_D", "about 1", "disc",
                     lambda s: f"{_fmt(_get(s, 'omega_core_rad_s'), '.2f')} rad/s = "
                               f"{_fmt(_get(s, 'omega_core_rad_s') / _get(s, 'knight_omega_rad_s'), '.2f')}"))
-    out.append(line("disc: omega at r = 0.9 R / omega_D", "falls toward the wall", "disc",
+    out.append(line("disc: omega over 0.85 R < r < 0.90 R / omega_D", "falls toward the wall", "disc",
                     lambda s: _fmt(_omega_at(s, 0.9) / _get(s, "knight_omega_rad_s"), ".2f")))
     out.append(line("disc: core omega of the first / second layer of particles / omega_D; the first's spin "
                     "about r [rad/s]", "rigid core", "disc",
