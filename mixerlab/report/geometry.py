@@ -1,0 +1,201 @@
+"""The geometry study (issue 27): each unstated dimension's effect on the paper's targets, with intervals.
+
+    python -m mixerlab.report.geometry collect SWEEP_DIR RESULTS.json   # measure a sweep's finished runs
+    python -m mixerlab.report.geometry render docs/geometry              # tables and the tornado plot
+
+`collect` measures every complete run of a sweep folder (`mixerlab sweep --out SWEEP_DIR`) with
+today's analysis (report.measures.analyze_run, whose summary has the targets of report/targets.py,
+and the CoV over the paper's centred regions beside the cells) and writes one small JSON record a
+run: the sweep's settings, the seed and the measured numbers. Run files stay where they are. `render`
+reads every RESULTS.json in the folder (so a fresh clone regenerates everything from the committed
+results), groups the records by point, and writes `tables.md` (each point's mean and 95 % t interval
+over its seeds for every measure, and its Welch difference from the study's reference point) and
+`tornado.png` (the differences of three measures, one bar an unknown, with their intervals).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from mixerlab.analysis.stats import mean_interval, welch_difference
+
+MEASURES = (  # (key in a record, label, unit)
+    ("quadrants_13", "quadrants % mixed at 13 rev", "%"),
+    ("annuli_13", "annuli % mixed at 13 rev", "%"),
+    ("quadrants_6", "quadrants % mixed at 6 rev", "%"),
+    ("annuli_6", "annuli % mixed at 6 rev", "%"),
+    ("k_quadrants", "k quadrants", "1/rev"),
+    ("k_annuli", "k annuli", "1/rev"),
+    ("quadrants_13_centred", "quadrants % at 13 rev, centred regions", "%"),
+    ("annuli_13_centred", "annuli % at 13 rev, centred regions", "%"),
+    ("oscillation_ratio", "CoV oscillation / rotation rate", ""),
+    ("rate_peak_rev", "quadrant rate peak", "rev"),
+    ("centroid_plateau_R", "centroid plateau, rev 5-8", "R"),
+    ("score", "score against the paper (blade targets)", ""),
+)
+TORNADO = ("quadrants_6", "annuli_6", "k_annuli")
+REFERENCE = "reference"
+
+
+def measure(path: Path) -> dict:
+    """One run's numbers for the study (both CoV regions; the targets of its impeller)."""
+    from mixerlab.report.measures import analyze_run
+    from mixerlab.report.targets import TARGETS, measure_targets, score
+
+    cells = analyze_run(path)
+    centred = analyze_run(path, regions="centred")
+    rows = [r for r in measure_targets({cells.impeller: cells}) if r["impeller"] == cells.impeller]
+    values = {t.name: t.measure(cells) for t in TARGETS if t.impeller == cells.impeller}
+    summary = cells.summary()
+    return {
+        "quadrants_13": cells.percent_mixed_at("quadrants"), "annuli_13": cells.percent_mixed_at("annuli"),
+        "quadrants_6": cells.percent_mixed_at("quadrants", 6.0), "annuli_6": cells.percent_mixed_at("annuli", 6.0),
+        "k_quadrants": summary["mixing_constant_per_rev"]["quadrants"],
+        "k_annuli": summary["mixing_constant_per_rev"]["annuli"],
+        "quadrants_13_centred": centred.percent_mixed_at("quadrants"),
+        "annuli_13_centred": centred.percent_mixed_at("annuli"),
+        "oscillation_ratio": values.get("blade CoV oscillation / rotation rate", math.nan),
+        "rate_peak_rev": values.get(f"{cells.impeller} quadrant mixing rate peak [rev]", math.nan),
+        "centroid_plateau_R": values.get("blade centroid plateau, rev 5-8 [R]", math.nan),
+        "score": score(rows),
+        "settled_bed_depth_m": summary["settled_bed_depth_m"], "max_overlap_fraction": summary["max_overlap_fraction"],
+    }
+
+
+def collect(sweep_dir: Path, out: Path) -> int:
+    """Measure the sweep's finished runs (a job record beside a complete run) into out; returns how many."""
+    from mixerlab.runner.status import run_is_complete
+
+    records = []
+    for job in sorted((sweep_dir / "runs").glob("*.json")):
+        record = json.loads(job.read_text())
+        run = job.with_suffix(".h5")
+        if record.get("outcome") != "ok" or not run_is_complete(run):
+            continue
+        keys = list(record)
+        settings = {k: record[k] for k in keys[keys.index("job") + 1:keys.index("seed")]}  # the sweep's axes
+        records.append({"settings": settings, "seed": record["seed"], "particles": record.get("particles"),
+                        "wall_s": record.get("wall_s"),
+                        "particle_steps_per_s": record.get("particle_steps_per_s"), **measure(run)})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"sweep": sweep_dir.name, "records": records}, indent=1, default=_plain) + "\n")
+    return len(records)
+
+
+def _plain(value):
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _label(settings: dict, reference: dict) -> str:
+    """The point's name: the settings that differ from the reference's, or 'reference'."""
+    moved = [f"{k.split('.')[-1]} = {v:g}" for k, v in settings.items() if reference.get(k) != v]
+    return ", ".join(moved) or REFERENCE
+
+
+def points(records: list[dict]) -> tuple[dict, dict]:
+    """(point label -> its records, the reference's settings: the most common value of each setting)."""
+    keys = sorted({k for r in records for k in r["settings"]})
+    reference = {}
+    for k in keys:
+        values = [r["settings"][k] for r in records]
+        reference[k] = max(set(values), key=values.count)
+    grouped: dict[str, list[dict]] = {}
+    for r in records:
+        grouped.setdefault(_label(r["settings"], reference), []).append(r)
+    return grouped, reference
+
+
+def _values(records: list[dict], key: str) -> list[float]:
+    return [float(r[key]) for r in records if r.get(key) is not None and math.isfinite(float(r[key]))]
+
+
+def table(grouped: dict) -> list[str]:
+    """Markdown: a row a point, a column a measure: mean [95 % interval] (n), and the difference from
+    the reference with its Welch interval, bold where the interval excludes 0."""
+    ref = grouped.get(REFERENCE, [])
+    head = ["point", "seeds"] + [f"{label} [{unit}]" if unit else label for _, label, unit in MEASURES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name in sorted(grouped, key=lambda n: (n != REFERENCE, n)):
+        cells = [name, str(len(grouped[name]))]
+        for key, _, _ in MEASURES:
+            values = _values(grouped[name], key)
+            if not values:
+                cells.append("-")
+                continue
+            iv = mean_interval(values)
+            text = f"{iv.mean:.3g}" + (f" [{iv.low:.3g}, {iv.high:.3g}]" if iv.n > 1 else "")
+            if name != REFERENCE and len(_values(ref, key)) > 1 and len(values) > 1:
+                d = welch_difference(values, _values(ref, key))
+                shown = f"{d.diff:+.3g} [{d.low:+.3g}, {d.high:+.3g}]"
+                text += "; " + (f"**{shown}**" if d.low > 0 or d.high < 0 else shown)
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def tornado(grouped: dict, path: Path) -> None:
+    """One panel a measure of TORNADO: each unknown's difference from the reference, with its interval."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    names = [n for n in grouped if n != REFERENCE]
+    ref = grouped.get(REFERENCE, [])
+    fig = Figure(figsize=(4 * len(TORNADO) + 2, 0.5 * len(names) + 1.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    labels = dict((k, label) for k, label, _ in MEASURES)
+    for i, key in enumerate(TORNADO):
+        ax = fig.add_subplot(1, len(TORNADO), i + 1)
+        diffs = []
+        for name in names:
+            a, b = _values(grouped[name], key), _values(ref, key)
+            d = welch_difference(a, b) if len(a) > 1 and len(b) > 1 else None
+            diffs.append((name, d.diff if d else (sum(a) / len(a) - sum(b) / len(b) if a and b else math.nan),
+                          (d.diff - d.low) if d else 0.0))
+        diffs.sort(key=lambda x: abs(x[1]) if math.isfinite(x[1]) else -1)
+        y = range(len(diffs))
+        ax.barh(list(y), [d for _, d, _ in diffs], xerr=[e for _, _, e in diffs], color="#457b9d", capsize=3)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_yticks(list(y), [n for n, _, _ in diffs] if i == 0 else [""] * len(diffs))
+        ax.set_title(labels[key], fontsize=9)
+        ax.set_xlabel("difference from the reference")
+    fig.savefig(path, dpi=110)
+
+
+def render(folder: Path) -> Path:
+    """tables.md and tornado.png for each RESULTS.json in folder (one section a sweep)."""
+    lines = ["# The geometry study's tables (written by `python -m mixerlab.report.geometry render "
+             f"{folder}`)", ""]
+    for results in sorted(folder.glob("*.json")):
+        data = json.loads(results.read_text())
+        grouped, reference = points(data["records"])
+        figure = folder / f"{results.stem}-tornado.png"
+        tornado(grouped, figure)
+        settings = ", ".join(f"{k} = {v:g}" for k, v in reference.items())
+        lines += [f"## {data['sweep']}", "", f"Reference: {settings}. {len(data['records'])} runs.", "",
+                  *table(grouped), "", f"![tornado]({figure.name})", ""]
+    out = folder / "tables.md"
+    out.write_text("\n".join(lines))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m mixerlab.report.geometry", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    c = sub.add_parser("collect", help="measure a sweep's finished runs into a results file")
+    c.add_argument("sweep_dir", type=Path)
+    c.add_argument("out", type=Path)
+    r = sub.add_parser("render", help="tables.md and the tornado plots from the results files in a folder")
+    r.add_argument("folder", type=Path)
+    args = p.parse_args(argv)
+    if args.what == "collect":
+        print(f"{collect(args.sweep_dir, args.out)} runs measured into {args.out}")
+    else:
+        print(f"wrote {render(args.folder)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

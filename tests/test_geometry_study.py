@@ -1,0 +1,37 @@
+"""The geometry study's tables from results files (report/geometry.py render): points grouped by the
+settings that differ from the reference, means with t intervals, Welch differences in bold only when
+their interval excludes 0, and a tornado figure."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from mixerlab.analysis.stats import mean_interval, welch_difference
+from mixerlab.report import geometry
+
+
+def _record(height: float, seed: int, q6: float) -> dict:
+    values = {key: 50.0 for key, _, _ in geometry.MEASURES}
+    return {"settings": {"impeller.blade_height_m": height, "shell.radius_m": 0.07}, "seed": seed, **values,
+            "quadrants_6": q6}
+
+
+def test_render_groups_points_and_marks_only_differences_that_count(tmp_path):
+    rng = np.random.default_rng(0)
+    ref = [90 + rng.normal(0, 1) for _ in range(3)]
+    low = [80 + rng.normal(0, 1) for _ in range(3)]     # 10 points below: counts
+    same = [90.5 + rng.normal(0, 1) for _ in range(3)]  # within the scatter: does not
+    records = ([_record(0.02, s, v) for s, v in enumerate(ref)] + [_record(0.01, s, v) for s, v in enumerate(low)]
+               + [_record(0.015, s, v) for s, v in enumerate(same)])
+    (tmp_path / "blade-fast.json").write_text(json.dumps({"sweep": "geometry-blade-fast", "records": records}))
+    text = geometry.render(tmp_path).read_text()
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if line.startswith("| ")}
+    assert set(rows) >= {"reference", "blade_height_m = 0.01", "blade_height_m = 0.015"}
+    column = [label for _, label, _ in geometry.MEASURES].index("quadrants % mixed at 6 rev") + 2
+    iv = mean_interval(ref)
+    assert rows["reference"].split(" | ")[column] == f"{iv.mean:.3g} [{iv.low:.3g}, {iv.high:.3g}]"
+    d = welch_difference(low, ref)
+    assert f"**{d.diff:+.3g} [{d.low:+.3g}, {d.high:+.3g}]**" in rows["blade_height_m = 0.01"].split(" | ")[column]
+    assert "**" not in rows["blade_height_m = 0.015"].split(" | ")[column]
+    assert (tmp_path / "blade-fast-tornado.png").stat().st_size > 0
