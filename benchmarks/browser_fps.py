@@ -2,11 +2,14 @@
 
     .venv/bin/python benchmarks/browser_fps.py                 # classroom and a 30 000-particle case
     .venv/bin/python benchmarks/browser_fps.py --cases classroom --seconds 10
+    .venv/bin/python benchmarks/browser_fps.py --cases classroom --clients 1 3 10   # a class of pages
 
 Each case starts the lab in this process (mixerlab.lab.serve.serve, block=False), waits for the
-settled bed (the bed cache in .cache/beds makes later runs start at once), connects one headless
-Debian chromium (PyPI playwright, no browser download) and measures, over --seconds of wall time:
-  page fps    websocket messages carrying a particle update received by the page, per second
+settled bed (the bed cache in .cache/beds makes later runs start at once), connects N pages of one
+headless Debian chromium (PyPI playwright, no browser download; each page its own context, as
+separate laptops) and measures, over --seconds of wall time:
+  page fps    websocket messages carrying a particle update received by a page, per second (the
+              mean over the N pages, and the slowest page)
               (messages at least N*12 bytes: the float32 positions of N particles)
   drawn fps   snapshots the server drew (point cloud + impeller + status in one atomic update)
   steps/s     time steps per wall second; real-time factor = simulated s per wall s
@@ -41,7 +44,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def measure(name: str, seconds: float, settle_timeout: float) -> dict:
+def measure(name: str, seconds: float, settle_timeout: float, clients: int = 1) -> dict:
     from playwright.sync_api import sync_playwright
 
     from mixerlab.lab.serve import serve
@@ -56,24 +59,29 @@ def measure(name: str, seconds: float, settle_timeout: float) -> dict:
         n = ctrl.latest().status["n"]
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            big = []
-            page.on("websocket", lambda ws: ws.on(
-                "framereceived", lambda payload: big.append(time.monotonic()) if len(payload) >= 12 * n else None))
-            page.goto(lab.url)
-            page.wait_for_selector("canvas", timeout=60_000)
-            page.wait_for_timeout(3000)  # warm up: first cloud, shaders
+            pages, big = [], []
+            for k in range(clients):
+                page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+                frames = []
+                page.on("websocket", lambda ws, frames=frames: ws.on(
+                    "framereceived", lambda payload: frames.append(time.monotonic()) if len(payload) >= 12 * n else None))
+                page.goto(lab.url)
+                page.wait_for_selector("canvas", timeout=120_000)
+                pages.append(page)
+                big.append(frames)
+            pages[0].wait_for_timeout(3000)  # warm up: first cloud, shaders
             before = ctrl.latest().status
-            drawn0, frames0, w0 = server.drawn, len(big), time.monotonic()
-            page.wait_for_timeout(1000 * seconds)  # playwright delivers the page's events while it waits
+            drawn0, frames0, w0 = server.drawn, [len(f) for f in big], time.monotonic()
+            pages[0].wait_for_timeout(1000 * seconds)  # playwright delivers the pages' events while it waits
             w1 = time.monotonic()
             after = ctrl.latest().status
-            drawn1, frames1 = server.drawn, len(big)
+            drawn1, frames1 = server.drawn, [len(f) for f in big]
             browser.close()
         wall = w1 - w0
+        fps = [(b - a) / wall for a, b in zip(frames0, frames1)]
         return {
-            "case": name, "n": n, "ready_s": ready_s,
-            "page_fps": (frames1 - frames0) / wall, "drawn_fps": (drawn1 - drawn0) / wall,
+            "case": name, "n": n, "clients": clients, "ready_s": ready_s,
+            "page_fps": sum(fps) / len(fps), "slowest_fps": min(fps), "drawn_fps": (drawn1 - drawn0) / wall,
             "steps_s": (after["steps"] - before["steps"]) / wall, "rtf": (after["t"] - before["t"]) / wall,
             "draw_ms": 1e3 * sum(server.draw_times) / max(1, len(server.draw_times)),
             "dt_us": 1e6 * after["dt"], "rpm": after["rpm"],
@@ -87,17 +95,19 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--seconds", type=float, default=10.0, help="measuring window per case [s of wall time]")
     ap.add_argument("--settle-timeout", type=float, default=1800.0, help="longest wait for the settled bed [s]")
+    ap.add_argument("--clients", type=int, nargs="+", default=[1], help="pages connected at once (one row each)")
     args = ap.parse_args(argv)
     if not Path(CHROMIUM).exists():
         print(f"{CHROMIUM} is missing: apt-get install chromium", file=sys.stderr)
         return 2
-    rows = [measure(name, args.seconds, args.settle_timeout) for name in args.cases]
-    head = f"{'case':<10} {'particles':>9} {'page fps':>9} {'drawn fps':>9} {'steps/s':>9} {'real-time':>9} " \
-           f"{'dt [us]':>8} {'draw ms':>8} {'ready s':>8}"
+    rows = [measure(name, args.seconds, args.settle_timeout, k) for name in args.cases for k in args.clients]
+    head = f"{'case':<10} {'particles':>9} {'pages':>5} {'page fps':>9} {'slowest':>8} {'drawn fps':>9} {'steps/s':>9} " \
+           f"{'real-time':>9} {'dt [us]':>8} {'draw ms':>8} {'ready s':>8}"
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['case']:<10} {r['n']:>9d} {r['page_fps']:>9.1f} {r['drawn_fps']:>9.1f} {r['steps_s']:>9.0f} "
+        print(f"{r['case']:<10} {r['n']:>9d} {r['clients']:>5d} {r['page_fps']:>9.1f} {r['slowest_fps']:>8.1f} "
+              f"{r['drawn_fps']:>9.1f} {r['steps_s']:>9.0f} "
               f"{r['rtf']:>9.4f} {r['dt_us']:>8.2f} {r['draw_ms']:>8.2f} {r['ready_s']:>8.1f}")
     return 0
 
