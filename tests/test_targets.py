@@ -21,8 +21,11 @@ def analysis(impeller="blade", **over):
     omega_d = 10.44
     omega = np.where(r < 0.52, omega_d, 0.5 * omega_d)  # rigid out to the 0.475 bin, slow past it
     omega[0] = np.nan  # the sparse centre
-    series = {c: SimpleNamespace(rate_per_revolution=rate) for c in ("quadrants", "annuli")}
-    base = dict(impeller=impeller, revolutions=rev, series=series, centroid_radius_d=centroid, diameter_m=d,
+    t = rev * 60.0 / 100.0
+    cov = 1.0 + 0.9 * np.exp(-0.5 * rev) + 0.01 * np.sin(2 * np.pi * 2.5 * t)  # 2.5 Hz while mixing
+    cov = cov + np.where(rev > 6, 0.05 * np.sin(2 * np.pi * 9.0 * t), 0.0)   # and a larger 9 Hz once mixed
+    series = {c: SimpleNamespace(rate_per_revolution=rate, cov=cov) for c in ("quadrants", "annuli")}
+    base = dict(impeller=impeller, revolutions=rev, t=t, series=series, centroid_radius_d=centroid, diameter_m=d,
                 shell_radius_m=R, rpm=100.0, oscillation={"quadrant_cov": (2.5, 0.01)}, omega_r=r, omega=omega,
                 knight_omega=omega_d, percent_mixed_at=lambda c: {"quadrants": 90.0, "annuli": 70.0}[c])
     return SimpleNamespace(**{**base, **over})
@@ -34,7 +37,7 @@ def test_each_target_measures_its_observable():
     # by (0.5 - 3.8/19.8) x 2/3 = 0.21 rev toward the fall; the ripple itself moves it no further
     assert targets.rate_peak_revolution(a) == pytest.approx(2.5 + 0.21, abs=0.06)
     assert targets.centroid_plateau(a) == pytest.approx(0.10)
-    assert targets.oscillation_ratio(a) == pytest.approx(1.5)
+    assert targets.oscillation_ratio(a) == pytest.approx(1.5, rel=0.02)  # the 9 Hz after 6 rev is not read
     assert targets.core_omega_ratio(a) == pytest.approx(1.0)
     assert targets.core_extent(a) == pytest.approx(0.525)  # the first bin that leaves omega_D's 10 % band
 

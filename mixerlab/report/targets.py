@@ -18,7 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixerlab.analysis.signals import dominant_frequency
+
 MISSED = 3.0                       # a distance past this counts as this much in the score
+OSCILLATION_REV = 6.0              # the blade's oscillation is read over the first 6 rev after the recolour
 CENTROID_PLATEAU_REV = (5.0, 8.0)  # Fig. 9b: "stationary for three revs" after "about five revolutions"
 CORE_BINS_R = (0.1, 0.5)           # Fig. 4: rigid "out to approximately half the mixer radius"; the centre is sparse
 RATE_SMOOTHING_REV = 0.5           # the mixing rate's running mean, in revolutions, where no oscillation was found
@@ -53,9 +56,23 @@ def centroid_plateau(analysis) -> float:
 
 
 def oscillation_ratio(analysis) -> float:
-    """The quadrant CoV's dominant oscillation over the impeller's rotation rate (paper: 2.5 Hz at 100 rpm)."""
-    hz = analysis.oscillation.get("quadrant_cov", (math.nan, math.nan))[0]
-    return hz / (abs(analysis.rpm) / 60.0) if analysis.rpm else math.nan
+    """The quadrant CoV's dominant oscillation over the impeller's rotation rate (paper: 2.5 Hz at
+    100 rpm), read over the first OSCILLATION_REV revolutions after the recolour, while the bed is
+    still mixing: the paper sees it "superimposed on the mixing measures", and once a bed is mixed
+    the CoV's spectrum is noise. As report.measures does for the whole run: the trend is a running
+    mean over one revolution, and peaks below half the rotation rate are ignored."""
+    f_imp = abs(analysis.rpm) / 60.0
+    keep = analysis.revolutions <= OSCILLATION_REV
+    t, y = np.asarray(analysis.t)[keep], np.asarray(analysis.series["quadrants"].cov)[keep]
+    if f_imp == 0 or len(t) < 16:
+        return math.nan
+    width = max(3, round(1.0 / f_imp / float(np.median(np.diff(t)))))
+    if len(y) <= 2 * width:
+        return math.nan
+    trend = np.convolve(y, np.ones(width) / width, mode="valid")
+    start = (width - 1) // 2
+    hz, _ = dominant_frequency(t[start:start + len(trend)], y[start:start + len(trend)] - trend, fmin=0.5 * f_imp)
+    return hz / f_imp
 
 
 def _core(analysis) -> tuple[np.ndarray, np.ndarray]:
