@@ -39,7 +39,8 @@ DESCRIPTIONS = {
     "shell.height_m": "height of the shell [m]; assumption: 0.080",
     "shell.lid": "true closes the shell with a lid at height_m; false (the paper's) leaves it open",
     "impeller.type": f"one of {', '.join(IMPELLERS)}",
-    "impeller.rpm": "impeller speed [rev/min], finite; 0 or type none skips the spin-up",
+    "impeller.rpm": ("impeller speed [rev/min], finite; 0 or type none skips the spin-up; at most the speed at "
+                     "which a point on the shell's radius moves 0.05 of the smallest diameter a step"),
     "impeller.direction": "1 = anticlockwise seen from above (the paper's), -1 = clockwise",
     "impeller.blade_arms": "blade arms, 1 to 8; an even number is arms/2 plates across the diameter",
     "impeller.blade_span_m": "tip-to-tip span [m]; 0 = from the wall clearance (tip at R - clearance)",
