@@ -5,7 +5,7 @@
     sub = ctrl.subscribe(lambda snap: draw(snap.frame, snap.status))  # called on its own thread
     ctrl.close()
 
-Requests (DESIGN.md section 5) are recorded under a lock, the latest per key wins (`step_once`
+Requests are recorded under a lock, the latest per key wins (`step_once`
 adds up its steps instead), and nothing reaches the Simulator until the loop thread takes them
 between two chunks of steps. The loop:
 
