@@ -27,7 +27,7 @@ from mixerlab.lab import COLOURINGS, SPEED_RANGE, Classroom, MixingCurve, Replay
 from .drawing import SIDE_BY_SIDE_RADII, SceneView, chart_data
 from .page import Page
 
-# each run's series colours: (quadrants, annuli); the first as the live chart's
+# each run's series colours: (quadrants, annuli); the first as the live chart's, the second dashed
 SERIES_COLOURS = (("#e63946", "#457b9d"), ("#f4a261", "#2a9d8f"))
 
 
@@ -92,24 +92,28 @@ class ReplayServer(Page):
         gui.configure_theme(control_width="large")
         span = replay.end_s - replay.start_s
         step = 10.0 ** math.floor(math.log10(span / 1000.0)) if span > 0 else 1e-3
-        marks = sorted({(round(rec.recolour_s, 6), "recolour" if len(self.names) == 1 else f"{name} recolour")
-                        for name, rec in zip(self.names, replay.recordings)
-                        if replay.start_s <= rec.recolour_s <= replay.end_s})
+        recolours: dict[float, list[str]] = {}  # the recolour marks: time [s] -> the runs recoloured then
+        for name, rec in zip(self.names, replay.recordings):
+            if replay.start_s <= rec.recolour_s <= replay.end_s:
+                recolours.setdefault(round(rec.recolour_s, 6), []).append(name)
+        marks = [(t, "recolour" if len(names) == len(self.names) else f"{' and '.join(names)} recolour")
+                 for t, names in sorted(recolours.items())]
         with gui.add_folder("Replay"):
             self.play_btn = gui.add_button("Play")
             self.pause_btn = gui.add_button("Pause")
             lo, hi = SPEED_RANGE
             self.speed_slider = gui.add_slider("Speed (x real time)", min=lo, max=hi, step=0.1,
-                                               initial_value=replay.speed, marks=((lo, f"{lo:g}"), (1.0, "1"), (hi, f"{hi:g}")))
+                                               initial_value=replay.speed, marks=((lo, f"{lo:g}"), 1.0, (hi, f"{hi:g}")))
             self.time_slider = gui.add_slider("Time (s)", min=replay.start_s, max=max(replay.end_s, replay.start_s + step),
                                               step=step, initial_value=replay.start_s, marks=tuple(marks) or None)
             self.colouring_dd = gui.add_dropdown("Colouring", COLOURINGS, initial_value=replay.colouring)
         self._view_buttons()
         series = [viser.uplot.Series(label="revolutions")]
-        for name, (q, a) in zip(self.names, SERIES_COLOURS):
+        for k, (name, (q, a)) in enumerate(zip(self.names, SERIES_COLOURS)):
             prefix = f"{name} " if len(self.names) > 1 else ""
-            series += [viser.uplot.Series(label=f"{prefix}quadrants %", stroke=q, width=2),
-                       viser.uplot.Series(label=f"{prefix}annuli %", stroke=a, width=2)]
+            dash = {"dash": (8.0, 4.0)} if k else {}  # the second run's curves dashed
+            series += [viser.uplot.Series(label=f"{prefix}quadrants %", stroke=q, width=2, **dash),
+                       viser.uplot.Series(label=f"{prefix}annuli %", stroke=a, width=2, **dash)]
         empty = MixingCurve(np.zeros(0), np.zeros(0), np.zeros(0))
         self.plot = gui.add_uplot(
             data=chart_data(*(empty for _ in self.views)), series=tuple(series),

@@ -64,8 +64,10 @@ def long_run(tmp_path_factory):
 
 
 def start(paths, classroom=None, **kwargs):
+    """A paused replay of paths and its page, once the page has drawn it."""
     replay = Replay([str(p) for p in paths], play=False, **kwargs)
     page = ReplayServer(replay, classroom=classroom)
+    wait_until(lambda: page.drawn > 0)
     return replay, page
 
 
@@ -75,7 +77,6 @@ def smoke(runs):
     replay, page = start([runs["blade"]])
     client = HostileClient(page.url)
     wait_until(lambda: len(page.server.get_clients()) == 1)
-    wait_until(lambda: page.drawn > 0)
     yield replay, page, client, read_run(runs["blade"])
     client.close()
     page.close()
