@@ -21,43 +21,47 @@ class ControlError(ValueError):
     """A client value that the lab refuses (one line: the control, the value, what is allowed)."""
 
 
-def _number(control: str, value, allowed: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(float(value)):
-        raise ControlError(f"{control} = {value!r}: must be a finite number, {allowed}")
+def is_number(value) -> bool:
+    """A finite real number, and not a bool (JSON's true would be 1)."""
+    return not isinstance(value, bool) and isinstance(value, Real) and math.isfinite(float(value))
+
+
+def check_range(control: str, value, lo: float, hi: float, unit: str = "") -> float:
+    """A finite number in lo..hi, as a float; else ControlError naming the control and the range."""
+    if not is_number(value):
+        raise ControlError(f"{control} = {value!r}: must be a finite number, in {lo:g}..{hi:g}{unit}")
+    if not lo <= float(value) <= hi:
+        raise ControlError(f"{control} = {value!r}: must be in {lo:g}..{hi:g}{unit}")
     return float(value)
+
+
+def _tip_limit(control: str, value, config: Config, rpm: float, dt_fraction: float) -> None:
+    """ControlError when rpm at dt = dt_fraction t_c moves the tip past settings.config.max_rpm's limit."""
+    reach, d_min = config.shell.radius_m, config.particles.diameter_min_m
+    dt = dt_fraction * smallest_collision_time(config)
+    if abs(rpm) > max_rpm(reach, d_min, dt):
+        at = "" if control == "rpm" else f"at {rpm:g} rpm "
+        raise ControlError(f"{control} = {value!r}: {at}{rpm_limit_text(rpm, reach, d_min, dt)}")
 
 
 def check_rpm(value, config: Config, dt_fraction: float) -> float:
     """Impeller speed [rev/min] in RPM_RANGE, and at most the tip-speed limit at dt = dt_fraction t_c."""
-    lo, hi = RPM_RANGE
-    rpm = _number("rpm", value, f"in {lo:g}..{hi:g}")
-    if not lo <= rpm <= hi:
-        raise ControlError(f"rpm = {value!r}: must be in {lo:g}..{hi:g}")
-    reach, d_min = config.shell.radius_m, config.particles.diameter_min_m
-    dt = dt_fraction * smallest_collision_time(config)
-    if rpm > max_rpm(reach, d_min, dt):
-        raise ControlError(f"rpm = {value!r}: {rpm_limit_text(rpm, reach, d_min, dt)}")
+    rpm = check_range("rpm", value, *RPM_RANGE)
+    _tip_limit("rpm", value, config, rpm, dt_fraction)
     return rpm
 
 
 def check_quality(value, config: Config, rpm: float) -> float:
     """Time step as a fraction of t_c, in QUALITY_RANGE, and not so coarse that rpm passes the tip limit."""
-    lo, hi = QUALITY_RANGE
-    fraction = _number("dt/t_c", value, f"in {lo:g}..{hi:g}")
-    if not lo <= fraction <= hi:
-        raise ControlError(f"dt/t_c = {value!r}: must be in {lo:g}..{hi:g}")
-    reach, d_min = config.shell.radius_m, config.particles.diameter_min_m
-    dt = fraction * smallest_collision_time(config)
-    if abs(rpm) > max_rpm(reach, d_min, dt):
-        raise ControlError(f"dt/t_c = {value!r}: at {rpm:g} rpm {rpm_limit_text(rpm, reach, d_min, dt)}")
+    fraction = check_range("dt/t_c", value, *QUALITY_RANGE)
+    _tip_limit("dt/t_c", value, config, rpm, fraction)
     return fraction
 
 
 def check_count(value) -> int:
     """A rebuild's particle count: a whole number in 0..MAX_COUNT (0 = from the preset's bed depth)."""
     allowed = f"a whole number in 0..{MAX_COUNT} (0 = the preset's bed depth)"
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(float(value)) \
-            or float(value) != int(value) or not 0 <= int(value) <= MAX_COUNT:
+    if not is_number(value) or float(value) != int(value) or not 0 <= int(value) <= MAX_COUNT:
         raise ControlError(f"particles = {value!r}: must be {allowed}")
     return int(value)
 
