@@ -16,7 +16,7 @@ from mixerlab.lab.classroom import Classroom, read_token
 from mixerlab.lab.controller import Controller
 from mixerlab.lab.scenes import SceneKeeper
 from mixerlab.lab.serve import PRESET_DIR, serve, shipped_presets
-from tests.test_lab_security import HostileClient, wait_until
+from tests.test_lab_security import HostileClient, free_port, wait_until
 
 TOKEN = "teacher-token-for-tests-0123456789"
 
@@ -25,7 +25,7 @@ TOKEN = "teacher-token-for-tests-0123456789"
 def room():
     """A lab in classroom mode on a controller that is not started (requests stay pending: no Taichi)."""
     ctrl = Controller(PRESET_DIR / "smoke.toml", presets=shipped_presets(), bed_cache=None, start=False)
-    server = LabServer(ctrl, classroom=Classroom(TOKEN, max_clients=3, rebuilds_per_minute=1))
+    server = LabServer(ctrl, port=free_port(), classroom=Classroom(TOKEN, max_clients=3, rebuilds_per_minute=1))
     clients = []
 
     def join(path: str = "") -> HostileClient:
@@ -83,12 +83,17 @@ def test_the_room_has_a_client_limit_a_rebuild_budget_and_a_message_rate(room):
     assert server.gate.refused[-1][1].startswith("Rebuild: at most 1 a minute; wait")
 
     time.sleep(1.1)  # a full bucket
-    before = len(server.gate.refused)
+    before, start = len(server.gate.refused), time.monotonic()
     for k in range(60):
         teacher.update(uuid(server.rpm_slider), value=1 + k % 100)
     wait_until(lambda: any("changes a second" in why for _, why in server.gate.refused[before:]))
+    settled = -1
+    while settled != len(server.gate.refused):  # until every one of the 60 has been judged
+        settled = len(server.gate.refused)
+        time.sleep(0.5)
+    took = time.monotonic() - start - 0.5
     passed = 60 - sum("changes a second" in why for _, why in server.gate.refused[before:])
-    assert 20 <= passed <= 25  # the burst of 20, and the few refilled while the 60 arrive
+    assert 20 <= passed <= 20 + 20 * took + 1, (passed, took)  # the burst, and what refilled while they came
 
 
 def test_the_teacher_url_is_printed_once_and_the_page_never_holds_the_token():

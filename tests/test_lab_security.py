@@ -5,6 +5,7 @@ allow-list is ever opened."""
 from __future__ import annotations
 
 import math
+import socket
 import sys
 import threading
 import time
@@ -64,6 +65,12 @@ class HostileClient:
         self.ws.close()
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def wait_until(predicate, timeout: float = 20.0) -> None:
     deadline = time.monotonic() + timeout
     while not predicate():
@@ -75,7 +82,7 @@ def wait_until(predicate, timeout: float = 20.0) -> None:
 def lab(tmp_path_factory):
     """A running lab on the smoke preset, and one hostile client connected to it."""
     ctrl = Controller(PRESET_DIR / "smoke.toml", presets=shipped_presets(), bed_cache=None)
-    server = LabServer(ctrl)
+    server = LabServer(ctrl, port=free_port())  # not 8080: test_serve holds that one
     ctrl.wait_for(lambda s: s.status["phase"] == "running", 180)
     client = HostileClient(server.url)
     wait_until(lambda: len(server.server.get_clients()) == 1)
