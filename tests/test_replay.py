@@ -22,7 +22,7 @@ from mixerlab.lab import Classroom, Replay
 from mixerlab.model.frame import Frame
 from mixerlab.settings.config import Config
 from mixerlab.settings.presets import PRESET_DIR
-from tests.test_lab_security import HostileClient, wait_until
+from tests.test_lab_security import HostileClient, free_port, wait_until
 
 TOKEN = "teacher-token-for-tests-0123456789"
 
@@ -66,7 +66,7 @@ def long_run(tmp_path_factory):
 def start(paths, classroom=None, **kwargs):
     """A paused replay of paths and its page, once the page has drawn it."""
     replay = Replay([str(p) for p in paths], play=False, **kwargs)
-    page = ReplayServer(replay, classroom=classroom)
+    page = ReplayServer(replay, port=free_port(), classroom=classroom)  # not 8080: test_serve holds that one
     wait_until(lambda: page.drawn > 0)
     return replay, page
 
