@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import taichi as ti
+from taichi.lang.util import to_numpy_type
 
 from mixerlab import Scene, Simulator
 from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
@@ -32,23 +33,28 @@ from mixerlab.model.mesh import ImpellerMesh
 
 CACHE = Path(__file__).resolve().parent.parent / ".cache" / "bench"
 DT = 9e-6
+RADIUS, PARTICLES = 0.0375, 35000  # [m] the shell of the 35 000-particle bed
 
 
 def bench_scene(particles: int) -> Scene:
-    config = Config(shell=ShellConfig(radius_m=0.0375, height_m=0.08), particles=ParticlesConfig(count=particles))
+    """The bed of `particles` in a shell of radius 37.5 mm sqrt(particles / 35 000), 80 mm tall: the
+    same depth (about 23 mm) at every size; the blade's tip 2 mm from the wall."""
+    radius = RADIUS * (particles / PARTICLES) ** 0.5
+    config = Config(shell=ShellConfig(radius_m=radius, height_m=0.08), particles=ParticlesConfig(count=particles))
     return Scene.from_config(config).replace(dt=DT, rpm=100.0)
 
 
-def settled_state(scene: Scene, settle_s: float, threads: int) -> tuple[dict, dict]:
-    """State of the bed after `settle_s` with the impeller at rest (cached on disk)."""
+def settled_state(scene: Scene, settle_s: float, threads: int, arch: str = "cpu") -> tuple[dict, dict]:
+    """State of the bed after `settle_s` [s] with the impeller at rest (cached on disk, whichever arch settled it)."""
     key = hashlib.sha1(json.dumps([scene.n, settle_s, DT, float(scene.x.sum())]).encode()).hexdigest()[:12]
     path = CACHE / f"bed-{scene.n}-{key}.h5"
     if path.exists():
         return load_checkpoint(path)
     print(f"settling {scene.n} particles for {settle_s} s (once; cached in {path}) ...", flush=True)
-    sim = Simulator(scene.replace(rpm=0.0), threads=threads)
+    sim = Simulator(scene.replace(rpm=0.0), arch=arch, threads=threads)
     sim.step(int(round(settle_s / DT)))
     arrays, meta = sim.save_state()
+    sim.close()
     CACHE.mkdir(parents=True, exist_ok=True)
     save_checkpoint(path, arrays, meta)
     return arrays, meta
@@ -71,8 +77,20 @@ def variants(scene: Scene) -> dict[str, Scene]:
     }
 
 
-def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, repeats: int) -> dict:
-    sim = Simulator(scene, threads=threads)
+def field_bytes(sim: Simulator) -> int:
+    """Bytes of the Taichi fields a Simulator allocated (Model and State, with a mesh impeller's)."""
+    total = 0
+    bundles = [sim.model, sim.state] + [b.mesh for b in (sim.model, sim.state) if hasattr(b, "mesh")]
+    for bundle in bundles:
+        for field in vars(bundle).values():
+            if isinstance(field, ti.Field):
+                itemsize = np.dtype(to_numpy_type(field.dtype)).itemsize
+                total += int(np.prod(field.shape, dtype=np.int64)) * getattr(field, "n", 1) * getattr(field, "m", 1) * itemsize
+    return total
+
+
+def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, repeats: int, arch: str = "cpu") -> dict:
+    sim = Simulator(scene, arch=arch, threads=threads)
     arrays, meta = state
     if not scene.friction:
         arrays = dict(arrays, xi=np.zeros((2, 1, 1, 3), arrays["xi"].dtype),
@@ -91,13 +109,16 @@ def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, re
         sim.step(steps)
         ti.sync()
         rates.append(scene.n * steps / (time.perf_counter() - start))
+    sim.step(1, timings={})  # compiles the profile's kernels
     sim.step(steps, timings=phases)
     total = sum(phases.values())
     d = sim.diagnostics()
+    size = field_bytes(sim)
     sim.close()
     return {"first_call_s": first, "median": statistics.median(rates), "min": min(rates), "max": max(rates),
-            "phases": {k: v / total for k, v in phases.items()}, "contacts_per_particle": 2 * d["contacts"] / scene.n,
-            "rebuild_every": sim.steps / max(d["rebuilds"], 1)}
+            "rates": rates, "phases": {k: v / total for k, v in phases.items()},
+            "contacts_per_particle": 2 * d["contacts"] / scene.n, "rebuild_every": sim.steps / max(d["rebuilds"], 1),
+            "bytes_per_particle": size / scene.n}
 
 
 def main(argv=None) -> None:

@@ -1,7 +1,8 @@
 """The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
 then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
-small. `step` without its move is a force evaluation (also the per-phase profile's first phase),
-`integrate` the move alone.
+small. `step` without its move is a force evaluation, `integrate` the move alone. The per-phase
+profile (Simulator.step with timings) launches the force pass as `profile_pairs`, `profile_walls`
+and `profile_gather`, the same arithmetic in three kernels, so that each is timed apart.
 
 m (Model) holds what is fixed at build: radii, masses, materials m.pp and m.pw (k_n [N/m], b_n,
 k_t [N/m], b_t, mu), walls, guards; s (State) holds what changes. Arguments: cur (the list
@@ -28,18 +29,31 @@ def _pairs_of(i, m: ti.template(), s: ti.template(), cur, dt):
 
 @ti.func
 def _finish_forces(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
-    """Second pass: add the pairs where particle i is the partner, and the walls; torque from n x f;
-    the impeller's work on i and its torque times dt (float64, diagnostics) into s.work, s.angular_impulse."""
-    f, c = reverse_sum(i, s)
+    """Second pass: the walls, then the pairs where particle i is the partner; torque from n x f."""
+    f_w, t_w = _walls_of(i, m, s, dt, spin, cos_a, sin_a)
+    _gather(i, m, s, f_w, t_w)
+
+
+@ti.func
+def _walls_of(i, m: ti.template(), s: ti.template(), dt, spin, cos_a, sin_a):
+    """(force [N], torque [N m]) of the walls on particle i; its overlap record, and the impeller's
+    work on i and its torque times dt (float64, diagnostics) into s.work, s.angular_impulse."""
     f_w, t_w, worst, power, moment = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
-    s.force[i] += f + f_w
-    s.torque[i] = t_w - m.radius[i] * (s.torque[i] + c)
     _record(i, m, s, worst)
     if ti.static(m.walls.impeller != NONE):
         if power != 0.0:
             s.work[i] += ti.cast(power * dt, ti.f64)
         if moment != 0.0:
             s.angular_impulse[i] += ti.cast(moment * dt, ti.f64)
+    return f_w, t_w
+
+
+@ti.func
+def _gather(i, m: ti.template(), s: ti.template(), f_w, t_w):
+    """Add the pairs where particle i is the partner and the walls' f_w [N], t_w [N m] to the first pass's sums."""
+    f, c = reverse_sum(i, s)
+    s.force[i] += f + f_w
+    s.torque[i] = t_w - m.radius[i] * (s.torque[i] + c)
 
 
 @ti.func
@@ -73,3 +87,27 @@ def integrate(m: ti.template(), s: ti.template(), dt: float, speed_limit: float)
     ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         advance(i, m, s, dt, speed_limit)
+
+
+@ti.kernel
+def profile_pairs(m: ti.template(), s: ti.template(), cur: int, dt: float):
+    """The first pass alone (the per-phase profile)."""
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
+        _pairs_of(i, m, s, cur, dt)
+
+
+@ti.kernel
+def profile_walls(m: ti.template(), s: ti.template(), dt: float, spin: float, cos_a: float, sin_a: float, w: ti.template()):
+    """The second pass's walls alone, their force and torque into w.force, w.torque (the per-phase profile)."""
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
+        w.force[i], w.torque[i] = _walls_of(i, m, s, dt, spin, cos_a, sin_a)
+
+
+@ti.kernel
+def profile_gather(m: ti.template(), s: ti.template(), w: ti.template()):
+    """The rest of the second pass after `profile_walls`: the reverse pairs, and the sums (the per-phase profile)."""
+    ti.loop_config(serialize=m.serial)
+    for i in range(s.x.shape[0]):
+        _gather(i, m, s, w.force[i], w.torque[i])

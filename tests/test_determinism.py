@@ -37,3 +37,18 @@ def test_thread_count_does_not_change_the_trajectory():
     scene = _dense_bed()
     a, b = _run(scene, 1), _run(scene, 2)
     assert a.x.tobytes() == b.x.tobytes()
+
+
+def test_the_profile_steps_the_same_trajectory():
+    """Simulator.step with timings launches the force pass in pieces, with the same arithmetic."""
+    scene = _dense_bed()
+    a = _run(scene, 2)
+    sim = Simulator(scene, threads=2)
+    timings = {}
+    for _ in range(10):
+        sim.step(200, timings=timings)
+    b = sim.frame()
+    sim.close()
+    assert set(timings) == {"pairs", "walls", "integrate", "neighbours"}
+    for name in ("x", "v", "omega"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes()

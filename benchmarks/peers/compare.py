@@ -2,7 +2,7 @@
 
 For each round and each thread/rank count: MixerLab's `measure` (benchmarks/throughput.py, the
 'blade+friction' variant: 1 + 50 warm-up steps, then REPEATS timed runs of STEPS) and then
-LIGGGHTS (run_liggghts.liggghts_rate: `run 51` warm-up, then REPEATS timed `run STEPS`), both
+LIGGGHTS (run_liggghts.peer_rate: `run 51` warm-up, then REPEATS timed `run STEPS`), both
 starting from the same cached settled bed, so both time the same stretch of simulated time.
 Prints particle-steps/s of each (median of the per-round medians, spread over every timed repeat) and the ratio
 MixerLab / LIGGGHTS of the medians.
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -71,8 +70,7 @@ def main(argv=None) -> None:
 
     scene, state = liggghts_deck.bench_state()
     variant = throughput.variants(scene)["blade+friction"]
-    version = subprocess.run([run_liggghts.liggghts_binary(), "-h"], capture_output=True, text=True,
-                             input="").stdout.splitlines()[0]
+    version = run_liggghts.version()
     print(f"{scene.n} particles, dt {scene.time_step() * 1e6:.1f} us, blade at {scene.rpm:g} rpm; "
           f"{args.rounds} round(s) x {args.repeats} repeats x {args.steps} steps after {WARMUP} warm-up steps")
     print(f"MixerLab: taichi {'.'.join(map(str, ti.__version__))}, float32, threads = ti cpu_max_num_threads")
@@ -86,7 +84,7 @@ def main(argv=None) -> None:
         for n in args.threads:
             m = throughput.measure(variant, state, n, args.steps, args.repeats)
             mix[n].append((m["median"], m["min"], m["max"]))
-            lr = run_liggghts.liggghts_rate(n, args.steps, Path(args.workdir) / f"np{n}", args.repeats, WARMUP,
+            lr = run_liggghts.peer_rate(n, args.steps, Path(args.workdir) / f"np{n}", args.repeats, WARMUP,
                                             args.mesh_edge)
             lig[n].append((lr["rate"], lr["min"], lr["max"]))
             last[n] = (m, lr)

@@ -193,11 +193,11 @@ def deck_text(scene: Scene, table: dict, steps: int, warmup: int, repeats: int, 
 
 def prepare(workdir: Path | str = DEFAULT_WORKDIR, steps: int = 2000, warmup: int = 200, repeats: int = 1,
             thermo: int = 500, mesh_edge: float = 0.0, processors: str = "* * 1",
-            particles: int = PARTICLES) -> dict:
+            particles: int = PARTICLES, settle_s: float = SETTLE_S) -> dict:
     """Write data.mixer, blade.stl and in.mixer into workdir; return what was written and the mapping."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    scene, state = bench_state(particles)
+    scene, state = bench_state(particles, settle_s)
     table = contact_table(scene)
     atoms = write_data(workdir / "data.mixer", scene, state)
     triangles = write_blade_stl(workdir / "blade.stl", scene.impeller, mesh_edge)

@@ -1,12 +1,13 @@
-"""Run the LIGGGHTS twin of the throughput scene (liggghts_deck.py) and measure particle-steps/s.
+"""Run the LIGGGHTS twin of the throughput scene (liggghts_deck.py), or the LAMMPS one (lammps_deck.py),
+and measure particle-steps/s.
 
-One LIGGGHTS process per rank count: `run WARMUP` (untimed: setup, first neighbour builds), then
+One LIGGGHTS (or LAMMPS) process per rank count: `run WARMUP` (untimed: setup, first neighbour builds), then
 REPEATS timed `run STEPS`. Each timed run's "Loop time of X on P procs for N steps with M atoms"
 gives one rate M*N/X; LIGGGHTS's loop time excludes the run setup. The per-section breakdown
-(Pair/Neigh/Comm/Outpt/Modfy/Other) and the thermo columns (atoms, mean speed, mean azimuthal
+(Pair/Neigh/Comm/Outpt/Modfy/Other), the memory per rank and the thermo columns (atoms, mean speed, mean azimuthal
 speed, furthest radius and height) of the last timed run are kept for the sanity check.
 
-    python benchmarks/peers/run_liggghts.py [--ranks 1 2] [--steps 2000] [--repeats 3] [--warmup 200]
+    python benchmarks/peers/run_liggghts.py [--code liggghts|lammps] [--ranks 1 2] [--steps 2000] [--repeats 3] [--warmup 200]
 """
 from __future__ import annotations
 
@@ -23,24 +24,35 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import lammps_deck  # noqa: E402
 import liggghts_deck  # noqa: E402
 
+PEERS = {"liggghts": ("liggghts", liggghts_deck), "lammps": ("lmp", lammps_deck)}  # code: (binary, deck writer)
 LOOP = re.compile(r"Loop time of ([\d.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 # LIGGGHTS 3.8 prints "Pair  time (%) = 2.4664 (69.3552)"; newer LAMMPS prints "Pair | min | avg | max | %varavg | %total"
 SECTION_OLD = re.compile(r"^(\w+)\s+time \(%\) = ([\d.eE+-]+) \(([\d.eE+-]+)\)", re.M)
 SECTION_NEW = re.compile(r"^(\w+)\s*\|\s*[\d.eE+-]+\s*\|\s*([\d.eE+-]+)\s*\|\s*[\d.eE+-]+\s*\|\s*[\d.eE+-]+\s*\|\s*([\d.eE+-]+)", re.M)
+# LIGGGHTS: "Memory usage per processor = 25.1 Mbytes";
+# LAMMPS: "Per MPI rank memory allocation (min/avg/max) = 11.9 | 11.9 | 11.9 Mbytes"
+MEMORY = re.compile(r"(?:Memory usage per processor = |memory allocation \(min/avg/max\) = [\d.eE+-]+ \| )([\d.eE+-]+)")
 
 
-def liggghts_binary() -> str:
-    path = shutil.which("liggghts") or "/usr/bin/liggghts"
-    if not Path(path).exists():
-        raise SystemExit("liggghts not found: apt-get install -y liggghts openmpi-bin")
+def binary(code: str = "liggghts") -> str:
+    path = shutil.which(PEERS[code][0])
+    if path is None:
+        raise SystemExit(f"{PEERS[code][0]} not found: apt-get install -y liggghts lammps openmpi-bin")
     return path
 
 
-def command(ranks: int, deck: str = "in.mixer") -> list[str]:
-    """The command line: plain liggghts for 1 rank, mpirun for more."""
-    base = [liggghts_binary(), "-in", deck, "-log", "none", "-nocite"]
+def version(code: str = "liggghts") -> str:
+    """The first line the binary prints for -h."""
+    out = subprocess.run([binary(code), "-h"], capture_output=True, text=True, input="").stdout
+    return next(line for line in out.splitlines() if line.strip())
+
+
+def command(ranks: int, deck: str = "in.mixer", code: str = "liggghts") -> list[str]:
+    """The command line: the plain binary for 1 rank, mpirun for more."""
+    base = [binary(code), "-in", deck, "-log", "none", "-nocite"]
     if ranks == 1:
         return base
     # the 2 cores are shared with other work: unpinned ranks that yield while they wait for a message
@@ -50,9 +62,10 @@ def command(ranks: int, deck: str = "in.mixer") -> list[str]:
 
 
 def parse(text: str) -> list[dict]:
-    """One dict per run in the LIGGGHTS output: loop time, procs, steps, atoms, rate, sections, thermo."""
+    """One dict per run in the output: loop time, procs, steps, atoms, rate, sections, thermo, memory
+    per rank [MB] (LAMMPS: the average)."""
     runs = []
-    for block in re.split(r"(?=^Setting up run)", text, flags=re.M):
+    for block in re.split(r"(?=^Setting up (?:Verlet )?run)", text, flags=re.M):
         m = LOOP.search(block)
         if not m:
             continue
@@ -62,9 +75,10 @@ def parse(text: str) -> list[dict]:
         if not sections:
             sections = {name: float(t) for name, t, _ in SECTION_NEW.findall(tail)}
         thermo = _thermo(block[:m.start()])
+        memory = MEMORY.search(block)
         runs.append({"loop_s": seconds, "procs": procs, "steps": steps, "atoms": atoms,
-                     "rate": atoms * steps / seconds if seconds > 0 else float("nan"),
-                     "sections": sections, "thermo": thermo})
+                     "rate": atoms * steps / seconds if seconds > 0 else float("nan"), "sections": sections,
+                     "thermo": thermo, "memory_mb": float(memory.group(1)) if memory else float("nan")})
     return runs
 
 
@@ -87,15 +101,19 @@ def _thermo(block: str) -> list[dict]:
     return []
 
 
-def liggghts_rate(ranks: int, steps: int, workdir, repeats: int = 1, warmup: int = 200,
-                  mesh_edge: float = 0.0, timeout: float = 900.0) -> dict:
-    """Particle-steps/s of LIGGGHTS on `ranks` MPI ranks: `warmup` untimed steps, then `repeats`
-    timed runs of `steps`. Returns rate (median), rates, min, max, atoms (at the end), the section
-    breakdown and thermo of the last timed run, the wall time of the whole process and the output."""
+def peer_rate(ranks: int, steps: int, workdir, repeats: int = 1, warmup: int = 200, mesh_edge: float = 0.0,
+              timeout: float = 900.0, code: str = "liggghts", particles: int = liggghts_deck.PARTICLES,
+              settle_s: float = liggghts_deck.SETTLE_S) -> dict:
+    """Particle-steps/s of LIGGGHTS (code "lammps": LAMMPS) on `ranks` MPI ranks, on the settled bed of
+    `particles` (throughput.settled_state): `warmup` untimed steps, then `repeats` timed runs of
+    `steps`. Returns rate (median), rates, min, max, atoms (at the end), the section breakdown,
+    thermo and memory of the last timed run, bytes_per_particle (memory of all ranks over atoms),
+    the wall time of the whole process and the output. mesh_edge: LIGGGHTS's blade mesh only."""
     workdir = Path(workdir)
-    info = liggghts_deck.prepare(workdir, steps=steps, warmup=warmup, repeats=repeats, mesh_edge=mesh_edge,
-                                 processors="* * 1")
-    cmd = command(ranks)
+    extra = {"mesh_edge": mesh_edge} if code == "liggghts" else {}
+    info = PEERS[code][1].prepare(workdir, steps=steps, warmup=warmup, repeats=repeats, processors="* * 1",
+                                  particles=particles, settle_s=settle_s, **extra)
+    cmd = command(ranks, code=code)
     env = dict(os.environ, OMP_NUM_THREADS="1")
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=timeout, env=env)
@@ -112,7 +130,8 @@ def liggghts_rate(ranks: int, steps: int, workdir, repeats: int = 1, warmup: int
     return {"ranks": ranks, "procs": last["procs"], "steps": steps, "repeats": repeats, "atoms": last["atoms"],
             "atoms_start": info["atoms"], "rate": statistics.median(rates), "rates": rates,
             "min": min(rates), "max": max(rates), "sections": last["sections"], "thermo": last["thermo"],
-            "wall_s": wall, "command": " ".join(cmd), "triangles": info["triangles"], "output": out}
+            "bytes_per_particle": last["memory_mb"] * 2**20 * last["procs"] / last["atoms"], "wall_s": wall,
+            "command": " ".join(cmd), "triangles": info["triangles"], "output": out}
 
 
 def sanity(r: dict) -> str:
@@ -132,29 +151,32 @@ def sections_line(r: dict) -> str:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--code", choices=sorted(PEERS), default="liggghts")
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--steps", type=int, default=2000, help="steps per timed run")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per rank count")
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--mesh-edge", type=float, default=0.0, help="subdivide the blade mesh to edges <= this [m]")
-    ap.add_argument("--workdir", default=str(liggghts_deck.DEFAULT_WORKDIR))
+    ap.add_argument("--workdir", default=None, help="default .cache/peers/CODE")
     args = ap.parse_args(argv)
-    version = subprocess.run([liggghts_binary(), "-h"], capture_output=True, text=True, input="").stdout.splitlines()[0]
-    print(f"{version}\nnproc {os.cpu_count()}, {args.repeats} x {args.steps} timed steps after {args.warmup} warm-up, "
+    workdir = args.workdir or PEERS[args.code][1].DEFAULT_WORKDIR
+    print(f"{version(args.code)}\nnproc {os.cpu_count()}, {args.repeats} x {args.steps} timed steps after {args.warmup} warm-up, "
           f"{time.strftime('%Y-%m-%d %H:%M %Z')}, load average {os.getloadavg()[0]:.1f}\n")
     header = f"{'ranks':>5} {'M p-steps/s':>11} {'spread':>13} {'wall s':>7}  sections (share of loop time)"
     print(header)
     print("-" * len(header))
     results = []
     for ranks in args.ranks:
-        r = liggghts_rate(ranks, args.steps, Path(args.workdir) / f"np{ranks}", args.repeats, args.warmup, args.mesh_edge)
+        r = peer_rate(ranks, args.steps, Path(workdir) / f"np{ranks}", args.repeats, args.warmup, args.mesh_edge,
+                      code=args.code)
         results.append(r)
         print(f"{ranks:>5} {r['rate'] / 1e6:>11.2f} {r['min'] / 1e6:>6.2f}-{r['max'] / 1e6:<6.2f} {r['wall_s']:>7.1f}  "
               f"{sections_line(r)}", flush=True)
     print()
     for r in results:
         print(f"{r['ranks']} rank(s): {sanity(r)}")
-    print(f"\ncommand: {results[0]['command']} (in the work directory; blade {results[0]['triangles']} triangles)")
+    blade = f"{results[0]['triangles']} triangles" if results[0]["triangles"] else "block regions"
+    print(f"\ncommand: {results[0]['command']} (in the work directory; blade {blade})")
 
 
 if __name__ == "__main__":

@@ -91,6 +91,19 @@ class State:
         self.slots = slots
 
 
+class WallForces:
+    """The walls' force and torque on each particle, (N, 3) [N, N m]: where the per-phase profile
+    (Simulator.step with timings) keeps them between its wall and gather launches. Own tree: free()."""
+
+    def __init__(self, n: int, fp):
+        fb = ti.FieldsBuilder()
+        self.force, self.torque = _field(fb, fp, (n,), 3), _field(fb, fp, (n,), 3)
+        self._tree = fb.finalize()
+
+    def free(self) -> None:
+        self._tree.destroy()
+
+
 @dataclass
 class Control:
     """What a slider moves: impeller speed [rev/min], direction (+1 anticlockwise), angle [rad]."""

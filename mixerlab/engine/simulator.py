@@ -19,7 +19,7 @@ from mixerlab.engine import runtime
 from mixerlab.model.budget import MAX_CELLS, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State
+from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
 from mixerlab.kernels import neighbours, walls
@@ -90,6 +90,7 @@ class Simulator(Readout):
         self._overlap_taken = 0.0
         self._means_step = 0  # the step of the last take_impeller_means
         self._old_slots = None  # after a reorder, until the next build: each slot's number in the lists
+        self._wall_forces = None  # the per-phase profile's scratch (WallForces), made by its first step
         self._grid(scene)
         if isinstance(scene.impeller, MeshImpeller):  # triangles near a centre: those within r_max + skin
             self._mesh_grid = build_grid(scene.impeller.mesh, float(scene.radius.max()) + scene.skin)
@@ -275,12 +276,31 @@ class Simulator(Readout):
         """Particle-particle and wall forces and torques into state.force / state.torque."""
         kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), 0.0, False)
 
+    def _profiled_force_pass(self, clock: _PhaseClock) -> None:
+        """_force_pass as three launches, timed apart: the first pass, the walls, the reverse pairs."""
+        md, s = self.model, self.state
+        dt, spin, cos_a, sin_a = self.impeller_args()
+        if self._wall_forces is None:
+            self._wall_forces = WallForces(self.scene.n, self.fp)
+        kernels_step.profile_pairs(md, s, self.list_buffer, dt)
+        clock.lap("pairs")
+        kernels_step.profile_walls(md, s, dt, spin, cos_a, sin_a, self._wall_forces)
+        clock.lap("walls")
+        kernels_step.profile_gather(md, s, self._wall_forces)
+        clock.lap("pairs")
+
+    def close(self) -> None:
+        """Free the fields."""
+        if self._wall_forces is not None:
+            self._wall_forces.free()
+        super().close()
+
     def step(self, n: int = 1, timings: dict | None = None) -> None:
         """Advance n time steps. Raises SimulationError (with a diagnosis) if a guard trips.
 
-        With `timings` (a dict), each phase is launched apart and synchronised, and its wall time
-        [s] added under 'forces' (contacts and walls), 'integrate' (with the guard read-back) and
-        'neighbours'.
+        With `timings` (a dict), each phase is launched apart and synchronised, with the same
+        arithmetic, and its wall time [s] added under 'pairs' (the first pass and the reverse pairs),
+        'walls', 'integrate' (with the guard read-back) and 'neighbours'.
         """
         if runtime.generation() != self._generation:
             raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
@@ -292,8 +312,7 @@ class Simulator(Readout):
             if timings is None:
                 kernels_step.step(md, s, self.list_buffer, *self.impeller_args(), speed_limit, True)
             else:
-                self._force_pass()
-                clock.lap("forces")
+                self._profiled_force_pass(clock)
                 kernels_step.integrate(md, s, self.dt, speed_limit)
             c.angle += c.spin * self.dt
             self.steps += 1
