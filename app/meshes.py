@@ -1,7 +1,7 @@
 """Trimesh meshes of the mixer, built from the same geometry the physics uses (mixerlab.model.geometry).
 
 The impeller meshes are in the impeller's own frame (angle 0): draw them rotated about +z by
-the Frame's impeller_angle. Blade plates are the boxes of Blade.box at Blade.plate_angles.
+the Frame's impeller_angle. A blade is drawn as its own Blade.mesh(), the plates the physics uses.
 The disc is the floor region r < radius: drawn as a thin cylinder just under z = 0 with a raised
 radial stripe so its turning shows.
 """
@@ -22,17 +22,6 @@ def quaternion_z(angle: float) -> np.ndarray:
     return np.array([math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle)])
 
 
-def blade_mesh(blade: Blade) -> trimesh.Trimesh:
-    """The blade's plates (the boxes of model.geometry.Blade), in the impeller frame."""
-    lo, hi = blade.box
-    parts = []
-    for phi in blade.plate_angles:
-        box = trimesh.creation.box(bounds=(lo, hi))
-        box.apply_transform(trimesh.transformations.rotation_matrix(phi, (0, 0, 1)))
-        parts.append(box)
-    return trimesh.util.concatenate(parts)
-
-
 def disc_mesh(disc: Disc, stripe_width_m: float | None = None) -> trimesh.Trimesh:
     """A thin cylinder of the disc's radius under the floor plus a low radial stripe along +x."""
     body = trimesh.creation.cylinder(radius=disc.radius, height=DISC_THICKNESS_M, sections=96)
@@ -46,7 +35,7 @@ def disc_mesh(disc: Disc, stripe_width_m: float | None = None) -> trimesh.Trimes
 def impeller_mesh(impeller: Blade | Disc | None) -> trimesh.Trimesh | None:
     """The drawn impeller (None without one)."""
     if isinstance(impeller, Blade):
-        return blade_mesh(impeller)
+        return impeller.mesh()
     if isinstance(impeller, Disc):
         return disc_mesh(impeller)
     if isinstance(impeller, MeshImpeller):

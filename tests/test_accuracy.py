@@ -29,7 +29,7 @@ def _no_cluster(*_):
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
+def study(tmp_path_factory, drawn_in_module):
     """`bench accuracy --quick` with the shipped damping-n factor and the null factor; (root, argv, stdout)."""
     root = tmp_path_factory.mktemp("accuracy")
     (root / "accuracy-null.toml").write_text(NULL)
@@ -53,7 +53,6 @@ def test_report_table_and_plot_come_from_the_sweeps_points(study):
     assert "16 jobs (16 run now, 0 finished before): 16 ok, 0 guard stops, 0 failed" in report
     assert "## Settings within 2 points of the reference at 95 % confidence" in report
     assert (root / "report" / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (root / "report" / "pareto.png").stat().st_size > 20_000
     combined = json.loads((root / "report" / "points.json").read_text())
     for factor in ("damping-n", "null"):
         for impeller in PAPER_IMPELLERS:
@@ -69,6 +68,32 @@ def test_report_table_and_plot_come_from_the_sweeps_points(study):
     assert cell(clamped["final_percent_mixed.annuli"]) in row  # the number printed is the sweep's
     assert cell(clamped["settled_bed_depth_m"], 1e3, "{:.2f}") in report
     assert "| factor | setting |" in stdout and "wrote" in stdout
+
+
+STATS = {"measure", "n", "guard_stops", "failed", "mean", "sd", "ci95_low", "ci95_high", "reference", "diff",
+         "diff_ci95_low", "diff_ci95_high", "counts"}
+
+
+def test_the_pareto_plot_draws_each_setting_at_its_wall_time_and_difference(study, drawn_in_module):
+    """A panel per impeller and colouring: every setting's marker at (mean wall time of its jobs,
+    |% mixed - reference|) of the sweeps' point rows, its reference at 0, the 2-point line dashed."""
+    root, _, _ = study
+    fig = drawn_in_module["pareto.png"]
+    assert len(fig.axes) == len(MIXED)
+    for ax, (impeller, colouring) in zip(fig.axes, MIXED):
+        assert ax.get_title() == f"{impeller} by {colouring}"
+        want = []
+        for factor in ("damping-n", "null"):
+            rows = _points(root, factor, impeller)
+            at = lambda r: tuple((k, v) for k, v in r.items() if k not in STATS)  # noqa: E731 (the point)
+            wall = {at(r): r["mean"] for r in rows if r["measure"] == "wall_s"}
+            for r in rows:
+                if r["measure"] == f"final_percent_mixed.{colouring}":
+                    want.append((wall[at(r)], 0.0 if r["reference"] else abs(r["diff"])))
+        got = [tuple(c.lines[0].get_xydata()[0]) for c in ax.containers]
+        assert sorted(got) == sorted(want) and len(want) == 4
+        dashed = [line for line in ax.lines if line.get_linestyle() == "--"]
+        assert len(dashed) == 1 and list(dashed[0].get_ydata()) == [2.0, 2.0]
 
 
 def test_the_resolution_table_pools_the_seed_spread_of_every_point(study):
@@ -89,18 +114,25 @@ def test_the_resolution_table_pools_the_seed_spread_of_every_point(study):
 
 def test_a_setting_that_changes_nothing_is_never_outside(study):
     root, _, _ = study
+    unsure = []
     for impeller, colouring in MIXED:
         rows = {r["guards.energy_tolerance"]: r for r in _points(root, "null", impeller)
                 if r["measure"] == f"final_percent_mixed.{colouring}"}
         same, reference = rows[0.5], rows[0.05]
         assert reference["reference"] and same["n"] == reference["n"] == 2
         assert same["mean"] == reference["mean"] and same["diff"] == 0.0  # the same runs, bit for bit
-        assert same["diff_ci95_low"] <= 0.0 <= same["diff_ci95_high"] and not same["counts"]
-        assert verdict(same) in ("within", "cannot tell")
+        # two identical samples: Welch's df is 2 and its interval 0 +- t(0.975, 2) sd, which decides the
+        # verdict: within when that half-width is at most 2 points, else cannot tell (never outside)
+        half = 0.95 * math.sqrt(2 / (1 - 0.95**2)) * same["sd"]  # t(0.975, 2) in closed form
+        assert same["sd"] == reference["sd"] > 0 and not same["counts"]
+        assert (same["diff_ci95_low"], same["diff_ci95_high"]) == (pytest.approx(-half), pytest.approx(half))
+        expected = "within" if half <= 2.0 else "cannot tell"
+        assert verdict(same) == expected
+        if expected != "within":
+            unsure.append(f"{impeller} {colouring}")
     report = (root / "report" / "accuracy.md").read_text()
     row = next(line for line in report.splitlines() if line.startswith("| null | energy_tolerance = 0.5 |"))
-    assert row.endswith("| within |") or "| cannot tell: " in row
-    assert "outside" not in row
+    assert row.endswith(f"| {'cannot tell: ' + ', '.join(unsure) if unsure else 'within'} |"), row
 
 
 def test_second_call_reruns_nothing(study, monkeypatch, capsys):

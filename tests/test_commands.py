@@ -18,7 +18,14 @@ def test_analyze_writes_figures_and_prints_json(smoke_run, tmp_path, capsys):
     assert main(["analyze", str(smoke_run), "--out", str(tmp_path / "rep"), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["impeller"] == "blade" and set(summary["percent_mixed_at_13_rev"]) == {"quadrants", "annuli"}
-    assert 0 <= summary["percent_mixed_at_13_rev"]["quadrants"] <= 110
+    # the smoke run stirs 0.1 s at 187 rpm (0.31 rev, frames 0.031 rev apart), short of 13 rev: Table 1
+    # takes its last frame, and the blade has mixed the quadrants since the recolour (measured +6 points)
+    assert summary["table_1_at_revolutions"] == summary["revolutions_after_recolour"]
+    assert summary["revolutions_after_recolour"] == pytest.approx(0.1 * 187 / 60, abs=0.0312)
+    mixed = summary["percent_mixed_at_13_rev"]
+    assert mixed == summary["final_percent_mixed"]
+    assert mixed["quadrants"] > summary["percent_mixed_at_recolour"]["quadrants"]
+    assert summary["percent_from_start_at_13_rev"]["quadrants"] > 0
     assert (tmp_path / "rep" / "report.html").stat().st_size > 10_000
     assert sorted(p.name for p in (tmp_path / "rep").glob("*.png")) == [
         "smoke-centroids.png", "smoke-cov.png", "smoke-first-layer.png", "smoke-omega.png", "smoke-rate.png",

@@ -49,6 +49,17 @@ def test_a_layer_imports_only_layers_below_it(layer):
     assert not wrong, "imports against the layer order:\n" + "\n".join(wrong)
 
 
+def test_the_app_talks_only_to_the_lab():
+    """app/ (the viser pages) imports from the package only mixerlab.lab and its own modules
+    (docs/ARCHITECTURE.md): every value a page shows or sets passes the lab's checks."""
+    wrong = []
+    for path in sorted((PACKAGE.parent / "app").rglob("*.py")):
+        for module in _imports(path):
+            if module.split(".")[0] == "mixerlab" and module.split(".")[:2] not in (["mixerlab", "lab"], ["mixerlab", "app"]):
+                wrong.append(f"{path.relative_to(PACKAGE.parent)} imports {module}")
+    assert not wrong, "app/ reaches past mixerlab.lab:\n" + "\n".join(wrong)
+
+
 def test_the_taichi_free_layers_and_mixerlab_analyze_do_not_start_taichi(tmp_path):
     """Importing every module of the Taichi-free layers, and `mixerlab analyze --help` and a refused
     analyze, leave taichi out of sys.modules (the engine is the only layer that needs it)."""

@@ -1,5 +1,5 @@
-"""`bench accuracy`'s Pareto plot is drawn on a Figure of its own: the caller's matplotlib backend and
-pyplot's figures are left as they were."""
+"""`bench accuracy`'s Pareto plot and the run report's figures are drawn on Figures of their own: the
+caller's matplotlib backend and pyplot's figures are left as they were."""
 import os
 import subprocess
 import sys
@@ -30,6 +30,32 @@ print(matplotlib.get_backend(), plt.get_fignums())
 def test_pareto_leaves_the_callers_backend_and_pyplot_alone(tmp_path):
     png = tmp_path / "pareto.png"
     done = subprocess.run([sys.executable, "-c", SCRIPT, str(png)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120, env={k: v for k, v in os.environ.items() if k != "MPLBACKEND"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[0] == "svg []"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+FIGURES = """
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+import matplotlib
+matplotlib.use("svg")  # the caller's choice
+import matplotlib.pyplot as plt
+from mixerlab.report.figures import table1_figure
+
+run = SimpleNamespace(impeller="blade", complete=True, percent_mixed_at=lambda c: 50.0)
+table1_figure([run], Path(sys.argv[1]))
+print(matplotlib.get_backend(), plt.get_fignums())
+"""
+
+
+def test_the_report_figures_leave_the_callers_backend_and_pyplot_alone(tmp_path):
+    """Importing mixerlab.report.figures and drawing one of its figures: the backend is still the
+    caller's, pyplot holds no figure, and the PNG is written."""
+    png = tmp_path / "table1.png"
+    done = subprocess.run([sys.executable, "-c", FIGURES, str(png)], cwd=ROOT, capture_output=True, text=True,
                           timeout=120, env={k: v for k, v in os.environ.items() if k != "MPLBACKEND"})
     assert done.returncode == 0, done.stderr
     assert done.stdout.split("\n")[0] == "svg []"

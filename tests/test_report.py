@@ -7,9 +7,9 @@ import pytest
 
 from mixerlab.settings.config import Config, ProtocolConfig, ShellConfig
 from mixerlab.model.frame import Frame
-from mixerlab.io import RunWriter
+from mixerlab.io import RunWriter, read_run
 from mixerlab.protocol import RECOLOUR, RUN
-from mixerlab.report.measures import analyze_run
+from mixerlab.report.measures import PAPER_COLOURINGS, analyze_run
 from mixerlab.report.reproduction import analyze
 
 
@@ -37,7 +37,7 @@ def _rigid_run(path, spin=3.0, frames=80, frame_dt=0.05, protocol=ProtocolConfig
     return spin
 
 
-def test_rigid_rotation_report(tmp_path):
+def test_rigid_rotation_report(tmp_path, drawn):
     """Rigid motion keeps the colours where they were (0 % mixed from the recolour state, by both
     colourings), gives a flat omega(r) equal to the spin, and the report carries every figure."""
     spin = _rigid_run(tmp_path / "rigid.h5")
@@ -56,13 +56,64 @@ def test_rigid_rotation_report(tmp_path):
     # particles per cell passing through fixed cells (a few %; a real mixing would give tens of %)
     assert abs(summary["percent_from_start_at_13_rev"]["annuli"]) < 8.0
     assert summary["percent_mixed_at_recolour"]["annuli"] < 40.0
-    for name in ("report.md", "report.html", "summary.json", "table1.png", "default-cov.png",
-                 "default-rate.png", "default-centroids.png", "default-omega.png", "default-snapshots.png",
-                 "default-first-layer.png"):
+    for name in ("report.md", "report.html", "summary.json"):
         assert (tmp_path / "out" / name).stat().st_size > 500, name
+    _check_figures(drawn, analysis, spin)
+    for name in drawn:
+        assert (tmp_path / "out" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     page = (tmp_path / "out" / "report.html").read_text()
     assert page.count("data:image/png;base64,") == 7
     assert json.loads((tmp_path / "out" / "summary.json").read_text())[0]["impeller"] == "blade"
+
+
+def _xy(line) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+
+
+def _same(line, x, y):
+    """The line's data is (x, y), exactly (NaN where they are NaN)."""
+    lx, ly = _xy(line)
+    np.testing.assert_array_equal(lx, x)
+    np.testing.assert_array_equal(ly, y)
+
+
+def _check_figures(drawn, a, spin):
+    """Each figure of the rigid run draws the analysis' own series; rigid motion shows in them: a flat
+    omega(r) at the spin, quadrant centroids at a fixed radius, nothing rolling."""
+    assert set(drawn) == {f"default-{k}.png" for k in ("cov", "rate", "centroids", "omega", "first-layer",
+                                                        "snapshots")} | {"table1.png"}
+    cov = drawn["default-cov.png"].axes
+    for ax, c in zip(cov, PAPER_COLOURINGS):
+        s = a.series[c]
+        _same(ax.lines[0], a.t, s.cov)
+        _same(ax.lines[1], a.t, s.cov_s)
+        _same(ax.lines[2], a.t, s.cov_r)
+        assert ax.get_title().startswith(f"blade, {c}: {s.percent_mixed[-1]:.0f} % mixed")
+    rate = drawn["default-rate.png"].axes[0]
+    for line, c in zip(rate.lines, PAPER_COLOURINGS):
+        _same(line, a.revolutions, a.series[c].rate_per_revolution)
+    centroids = drawn["default-centroids.png"].axes[0].lines
+    assert len(centroids) == 4
+    for k, line in enumerate(centroids):
+        _same(line, a.revolutions, a.centroid_radius_d[:, k])
+        # float32 positions (ulp 2e-9 m at 0.02 m) averaged over ~1500 particles: flat to 1e-5 d
+        assert np.ptp(_xy(line)[1]) < 1e-5 * _xy(line)[1][0]
+    omega, core = drawn["default-omega.png"].axes[:2]
+    ok = np.isfinite(a.omega)
+    _same(omega.lines[0], a.omega_r[ok], a.omega[ok])
+    np.testing.assert_allclose(_xy(omega.lines[0])[1], spin, rtol=1e-5)  # float32 velocities
+    assert _xy(omega.lines[1])[1][0] == a.knight_omega and _xy(omega.lines[2])[1][0] == 100 * 2 * math.pi / 60
+    np.testing.assert_allclose(_xy(core.lines[-1])[1], spin, rtol=1e-5)  # the core, layer by layer
+    layer, right = drawn["default-first-layer.png"].axes[:2]
+    _same(layer.lines[0], a.revolutions, a.first_layer.spin)
+    _same(right.lines[0], a.revolutions, a.first_layer.omega_second / a.knight_omega)
+    _same(right.lines[1], a.revolutions, a.first_layer.cover)
+    top = drawn["default-snapshots.png"].axes[0]  # the first quadrant from above at the recolour, in mm
+    x0 = read_run(a.path).frame(a.recolour_frame).x[a.quadrant_labels == 0]
+    np.testing.assert_array_equal(top.collections[0].get_offsets(), 1e3 * x0[:, :2])
+    ours, paper = drawn["table1.png"].axes[0].containers[:2]
+    assert [bar.get_height() for bar in ours] == [a.percent_mixed_at(c) for c in PAPER_COLOURINGS]
+    assert [bar.get_height() for bar in paper] == [87.0, 75.0]  # the paper's blade, Table 1
 
 
 def _red_pixels_on_top(path):

@@ -13,14 +13,17 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import mixerlab.studies.sweep
 from mixerlab.cli import main
 from mixerlab.runner.status import run_is_complete
 from mixerlab.analysis.stats import mean_interval, t_quantile, welch_difference
+from mixerlab.report.measures import analyze_run
 from mixerlab.studies.sweep import Sweep, point_rows
 
+MIXED = "percent_mixed_at_13_rev.quadrants"
 DASK = Path(sys.executable).parent / "dask"
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -54,15 +57,22 @@ def test_shipped_sweep_runs_on_a_local_cluster_into_tables(smoke_dt):
     for r in results:
         assert (out / r["run"]).is_file() and (out / r["run"]).with_suffix(".json").is_file()
         assert r["outcome"] == "ok" and r["wall_s"] > 0 and r["particle_steps_per_s"] > 0
-        assert 0 <= r["percent_mixed_at_13_rev.quadrants"] <= 110 and "omega_core_rad_s" in r
+    # a job's measures are those `mixerlab analyze` reads from its run file, exactly
+    summary = analyze_run(out / results[0]["run"]).summary()
+    assert results[0][MIXED] == summary["percent_mixed_at_13_rev"]["quadrants"]
+    assert results[0]["omega_core_rad_s"] == summary["omega_core_rad_s"]
     assert len(list(csv.DictReader((out / "results.csv").open()))) == 4
     points = {(p["numerics.dt_fraction"], p["measure"]): p for p in json.loads((out / "points.json").read_text())}
     steps_ref, steps = points[(0.05, "steps")], points[(0.1, "steps")]
     assert steps_ref["reference"] and "diff" not in steps_ref and steps_ref["n"] == 2
     assert steps["diff"] == pytest.approx(-steps_ref["mean"] / 2, rel=0.01) and steps["counts"]  # half the steps
-    mixed = points[(0.1, "percent_mixed_at_13_rev.quadrants")]
-    assert mixed["ci95_low"] <= mixed["mean"] <= mixed["ci95_high"]
-    assert mixed["diff_ci95_low"] <= mixed["diff"] <= mixed["diff_ci95_high"]
+    # a point's row is the interval of its own seeds, and its difference is from the reference's seeds
+    values = {dt: [r[MIXED] for r in results if r["numerics.dt_fraction"] == dt] for dt in (0.1, 0.05)}
+    s, d = mean_interval(values[0.1]), welch_difference(values[0.1], values[0.05])
+    mixed = points[(0.1, MIXED)]
+    assert (mixed["n"], mixed["mean"], mixed["ci95_low"], mixed["ci95_high"]) == (2, s.mean, s.low, s.high)
+    assert (mixed["diff"], mixed["diff_ci95_low"], mixed["diff_ci95_high"]) == (d.diff, d.low, d.high)
+    assert mixed["counts"] == d.counts
 
 
 def test_second_sweep_reruns_nothing(smoke_dt, monkeypatch, capsys, tmp_path):
@@ -220,6 +230,42 @@ def test_mean_interval_and_welch_difference_against_known_values():
     assert welch_difference([10.0, 11.0, 12.0], [1.0, 2.0, 3.0]).counts
 
 
+DRAWS = 4000  # binomial se of a 95 % coverage: sqrt(0.95 0.05 / 4000) = 0.0034; of a 2.5 % tail: 0.0025
+
+
+@pytest.mark.parametrize("n", [3, 10])
+def test_the_t_interval_covers_the_mean_95_percent_of_the_time(n):
+    """4000 samples of n from N(2, 0.5^2) (fixed seed): the 95 % interval holds 2 in 95 % of them and
+    misses 2.5 % on each side, within 4 binomial se (0.014, 0.010; a correct interval fails that with
+    probability 6e-5 over seeds). Exact coverages of wrong intervals: z for t 81 % (n 3) and 92 %
+    (n 10), sd with divisor n 93 % (n 3); shifted by half its se, 5.6 % of misses above (n 10)."""
+    rng = np.random.default_rng(26 + n)
+    below = above = 0
+    for sample in rng.normal(2.0, 0.5, (DRAWS, n)):
+        s = mean_interval(sample.tolist())
+        below += s.high < 2.0
+        above += s.low > 2.0
+    assert 1 - (below + above) / DRAWS == pytest.approx(0.95, abs=4 * math.sqrt(0.95 * 0.05 / DRAWS))
+    assert below / DRAWS == pytest.approx(0.025, abs=4 * math.sqrt(0.025 * 0.975 / DRAWS))
+    assert above / DRAWS == pytest.approx(0.025, abs=4 * math.sqrt(0.025 * 0.975 / DRAWS))
+
+
+def test_the_welch_interval_covers_a_known_difference():
+    """4000 pairs: 4 values from N(1.5, 3^2) and 10 from N(0, 1) (the small sample the noisy one), true
+    difference 1.5. Welch's interval is approximate: its coverage here is 0.9415 (4e5 pairs, vectorised
+    apart from the project's code), asserted within 4 binomial se (0.014), a range that holds 0.95.
+    The same 4e5 pairs cover 0.895 with df = n_a + n_b - 2, 0.868 with z, 0.803 with a pooled sd."""
+    rng = np.random.default_rng(2026)
+    a, b = rng.normal(1.5, 3.0, (DRAWS, 4)), rng.normal(0.0, 1.0, (DRAWS, 10))
+    below = above = 0
+    for x, y in zip(a, b):
+        d = welch_difference(x.tolist(), y.tolist())
+        below += d.high < 1.5
+        above += d.low > 1.5
+    assert 1 - (below + above) / DRAWS == pytest.approx(0.9415, abs=4 * math.sqrt(0.95 * 0.05 / DRAWS))
+    assert below / DRAWS == pytest.approx(above / DRAWS, abs=4 * math.sqrt(2 * 0.03 / DRAWS))  # symmetric misses
+
+
 def test_points_leave_guard_stops_out_of_the_averages():
     sweep_ = Sweep(Path("s.toml"), Path("smoke.toml"), 3, "cross", {}, {"impeller.rpm": [100.0, 150.0]},
                    {"impeller.rpm": 100.0})
@@ -229,8 +275,18 @@ def test_points_leave_guard_stops_out_of_the_averages():
                 {"impeller.rpm": 150.0, "seed": 2, "outcome": "ok", "wall_s": 1.0, "mixed": 62.0},
                 {"impeller.rpm": 150.0, "seed": 3, "outcome": "guard stop", "wall_s": 1.0, "mixed": 1e9}]
     rows = {(r["impeller.rpm"], r["measure"]): r for r in point_rows(sweep_, records)}
-    fast = rows[(150.0, "mixed")]
+    fast, slow = rows[(150.0, "mixed")], rows[(100.0, "mixed")]
     assert (fast["n"], fast["guard_stops"], fast["mean"]) == (2, 1, 61.0)
-    assert fast["diff"] == 9.0 and fast["counts"] == (fast["diff_ci95_low"] > 0)
-    assert rows[(100.0, "mixed")]["reference"] and "diff" not in rows[(100.0, "mixed")]
+    # t intervals of [60, 62] (sd sqrt 2, t(0.975, 1) = tan(0.475 pi)) and [50, 52, 54] (sd 2, t(0.975, 2)
+    # = 0.95 sqrt(2 / (1 - 0.95^2)), closed forms as in test_t_quantile_matches_closed_forms)
+    assert (fast["ci95_low"], fast["ci95_high"]) == (pytest.approx(61 - math.tan(0.475 * math.pi)),
+                                                     pytest.approx(61 + math.tan(0.475 * math.pi)))
+    half = 0.95 * math.sqrt(2 / (1 - 0.95**2)) * 2 / math.sqrt(3)
+    assert (slow["ci95_low"], slow["ci95_high"]) == (pytest.approx(52 - half), pytest.approx(52 + half))
+    # Welch of [60, 62] - [50, 52, 54]: se^2 = 1 + 4/3, df = 49/17, t(0.975, 49/17) = 3.257208 (scipy);
+    # the guard stop's 1e9 left in would put the mean near 3e8 and the interval around it
+    half = 3.257208125478903 * math.sqrt(7 / 3)
+    assert fast["diff"] == 9.0 and fast["counts"] is True
+    assert (fast["diff_ci95_low"], fast["diff_ci95_high"]) == (pytest.approx(9 - half), pytest.approx(9 + half))
+    assert slow["reference"] and "diff" not in slow
     assert {m for _, m in rows} == {"wall_s", "particle_steps_per_s", "mixed"}  # the axis and the seed are settings

@@ -14,7 +14,7 @@ from mixerlab.app.server import status_markdown
 from mixerlab.settings.config import Config
 from mixerlab.lab.controller import Controller
 from mixerlab.io import read_run
-from mixerlab.protocol import OBSERVABLES, RUN, SETTLE, Protocol
+from mixerlab.protocol import OBSERVABLES, RECOLOUR, RUN, SETTLE, Protocol
 from mixerlab.report.reproduction import analyze
 
 R = 0.00075
@@ -119,7 +119,7 @@ def _smoke_run(out: Path, *overrides: str) -> Path:
 
 
 @pytest.mark.parametrize("overrides, sign", [(("impeller.type=disc",), 1), (("impeller.direction=-1",), -1)])
-def test_run_file_torque_has_the_sign_of_the_spin_and_the_report_shows_it(tmp_path, overrides, sign):
+def test_run_file_torque_has_the_sign_of_the_spin_and_the_report_shows_it(tmp_path, drawn, overrides, sign):
     """The disc at +rpm and the blade turning clockwise: the run file holds the torque and power of
     every frame, finite; over the run stage the torque has the sign of the spin and the power is
     positive; `analyze` reports their run-stage means and draws the torque figure."""
@@ -134,7 +134,17 @@ def test_run_file_torque_has_the_sign_of_the_spin_and_the_report_shows_it(tmp_pa
     span = run.times[k] - run.times[k - 1]
     assert summary["mean_torque_run_Nm"] == pytest.approx(np.sum(torque[k] * span) / np.sum(span), rel=1e-12)
     assert summary["mean_power_run_W"] > 0
-    assert (tmp_path / "report" / "smoke-torque.png").stat().st_size > 5000
+    # the figure draws the run file's torque at every frame, as steps back to the frame before, the
+    # recolour, and the run-stage mean from there to the end
+    ax = drawn["smoke-torque.png"].axes[0]
+    assert ax.lines[0].get_drawstyle() == "steps-pre"
+    np.testing.assert_array_equal(ax.lines[0].get_xdata(), run.times)
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), torque)
+    recolour = run.times[np.flatnonzero(run.observables["stage"] >= RECOLOUR)[0]]
+    assert list(ax.lines[1].get_xdata()) == [recolour, recolour]
+    (start, level), (end, level_end) = ax.collections[0].get_segments()[0]
+    assert (start, end) == (recolour, run.times[-1]) and level == level_end == summary["mean_torque_run_Nm"]
+    assert sign * level > 0
     assert "mean torque" in (tmp_path / "report" / "report.md").read_text()
 
 

@@ -1,19 +1,26 @@
 """PNG figures in the layout of the paper's Figures 4, 7, 8 and 9 and its Table 1, and the impeller
-torque against time (matplotlib, Agg)."""
+torque against time: matplotlib Figures drawn by Agg, so neither pyplot nor the caller's
+matplotlib backend is touched."""
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mixerlab.io import read_run  # noqa: E402
-from mixerlab.report.measures import COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis  # noqa: E402
+from mixerlab.io import read_run
+from mixerlab.report.measures import PAPER_COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis
 
 CLASS_COLOURS = ("#e6b800", "#d62728", "#7f7f7f", "#1f77b4")  # the paper's yellow, red, white, blue
+
+
+def _subplots(*grid, figsize, layout=None, **kwargs):
+    """A Figure of its own with an Agg canvas, and its axes (as pyplot.subplots)."""
+    fig = Figure(figsize=figsize, layout=layout)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(*grid, **kwargs)
 
 
 def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path, a: RunAnalysis) -> Path:
@@ -32,14 +39,13 @@ def _save(fig, path: Path, analyses: list[RunAnalysis]) -> Path:
         fig.suptitle("INCOMPLETE RUN: " + "; ".join(short), color="#d62728", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def cov_figure(a: RunAnalysis, path: Path) -> Path:
     """Figure 7: CoV against time between its segregated (top) and random (bottom) limits."""
-    fig, axes = plt.subplots(1, len(COLOURINGS), figsize=(10, 3.6), sharex=True)
-    for ax, c in zip(axes, COLOURINGS):
+    fig, axes = _subplots(1, len(PAPER_COLOURINGS), figsize=(10, 3.6), sharex=True)
+    for ax, c in zip(axes, PAPER_COLOURINGS):
         s = a.series[c]
         ax.plot(a.t, s.cov, color="k", lw=1.4, label="CoV")
         ax.plot(a.t, s.cov_s, "--", color="#d62728", lw=1, label="segregated limit")
@@ -55,8 +61,8 @@ def cov_figure(a: RunAnalysis, path: Path) -> Path:
 
 def rate_figure(a: RunAnalysis, path: Path) -> Path:
     """Figure 8: mixing rate [% per revolution] against revolutions."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for c, style in zip(COLOURINGS, ("-", "--")):
+    fig, ax = _subplots(figsize=(5.5, 3.6))
+    for c, style in zip(PAPER_COLOURINGS, ("-", "--")):
         ax.plot(a.revolutions, a.series[c].rate_per_revolution, style, label=c)
     ax.axhline(0, color="0.6", lw=0.8)
     return _finish(fig, ax, "revolutions after recolour", "mixing rate [% mixed / rev]", f"{a.impeller}: mixing rate", path, a)
@@ -64,7 +70,7 @@ def rate_figure(a: RunAnalysis, path: Path) -> Path:
 
 def centroid_figure(a: RunAnalysis, path: Path) -> Path:
     """Figure 9: radial position of each quadrant's centroid, in particle diameters."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    fig, ax = _subplots(figsize=(5.5, 3.6))
     for k in range(a.centroid_radius_d.shape[1]):
         ax.plot(a.revolutions, a.centroid_radius_d[:, k], color=CLASS_COLOURS[k], label=f"quadrant {k + 1}")
     return _finish(fig, ax, "revolutions after recolour", "centroid radius [d]", f"{a.impeller}: quadrant centroids", path, a)
@@ -73,7 +79,7 @@ def centroid_figure(a: RunAnalysis, path: Path) -> Path:
 def omega_figure(a: RunAnalysis, path: Path) -> Path:
     """Figure 4: mean angular velocity against normalised radius, with Knight's omega_D; beside it, the
     core's (r < R/2) angular velocity against height, layer by layer of particles."""
-    fig, (ax, side) = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True, gridspec_kw={"width_ratios": [3, 2]})
+    fig, (ax, side) = _subplots(1, 2, figsize=(9, 3.6), sharey=True, gridspec_kw={"width_ratios": [3, 2]})
     ok = np.isfinite(a.omega)
     spin = abs(a.rpm) * 2 * np.pi / 60
     ax.plot(a.omega_r[ok], a.omega[ok], "o-", ms=3, color="k", label=f"particles (last {a.omega_window_s:.1f} s)")
@@ -96,7 +102,7 @@ def first_layer_figure(a: RunAnalysis, path: Path) -> Path:
     """The core's first layer of particles against revolutions: its spin about r (rolling between the
     floor and the bed), the second layer's omega over Knight's omega_D, and the floor it covers."""
     layer = a.first_layer
-    fig, (ax, right) = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, (ax, right) = _subplots(1, 2, figsize=(9, 3.6))
     ax.plot(a.revolutions, layer.spin, color="k", label="first layer: spin about r")
     ax.axhline(0, color="0.6", lw=0.8)
     right.plot(a.revolutions, layer.omega_second / a.knight_omega, color="#1f77b4",
@@ -113,7 +119,7 @@ def torque_figure(a: RunAnalysis, path: Path) -> Path:
     """The impeller torque against time (each frame's mean over the interval before it), with the
     recolour and the run-stage mean marked."""
     load = a.load
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    fig, ax = _subplots(figsize=(5.5, 3.6))
     ax.step(load.t, load.torque, where="pre", color="k", lw=1, label="torque (mean over each frame interval)")
     ax.axvline(load.recolour_s, ls=":", color="0.4", label="recolour")
     ax.hlines(load.mean_torque, load.recolour_s, load.t[-1], colors="#d62728", linestyles="--",
@@ -126,12 +132,12 @@ def table1_figure(analyses: list[RunAnalysis], path: Path) -> Path:
     """Table 1: % mixed after 13 revolutions, ours beside the paper's."""
     labels, ours, paper = [], [], []
     for a in analyses:
-        for c in COLOURINGS:
+        for c in PAPER_COLOURINGS:
             labels.append(f"{a.impeller}\n{c}")
             ours.append(a.percent_mixed_at(c))
             paper.append(PAPER_TABLE_1.get((a.impeller, c), np.nan))
     x = np.arange(len(labels))
-    fig, ax = plt.subplots(figsize=(max(4.5, 1.5 * len(labels)), 3.6))
+    fig, ax = _subplots(figsize=(max(4.5, 1.5 * len(labels)), 3.6))
     ax.bar(x - 0.2, ours, 0.4, label="MixerLab", color="#1f77b4")
     ax.bar(x + 0.2, paper, 0.4, label="Sinnott & Cleary (2003)", color="0.7")
     for xi, v in zip(x, ours):
@@ -153,14 +159,14 @@ def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0,
     height_mm = 1e3 * run.frame(k0).x[mine, 2]  # only the frames drawn are read
     shown = sorted({a.index_at(r) for r in revolutions})
     R_mm = 1e3 * a.shell_radius_m
-    fig, axes = plt.subplots(2, len(shown), figsize=(2.6 * len(shown) + 1.2, 5.6), squeeze=False,
-                             gridspec_kw={"height_ratios": (1.0, 0.55)}, layout="constrained")
+    fig, axes = _subplots(2, len(shown), figsize=(2.6 * len(shown) + 1.2, 5.6), squeeze=False,
+                          gridspec_kw={"height_ratios": (1.0, 0.55)}, layout="constrained")
     for col, k in enumerate(shown):
         frame = run.frame(k0 + k)
         x = 1e3 * frame.x[mine]
         top, side = axes[0, col], axes[1, col]
         dots = top.scatter(x[:, 0], x[:, 1], c=height_mm, cmap="jet", s=1.5, lw=0)
-        top.add_patch(plt.Circle((0, 0), R_mm, fill=False, color="0.3", lw=0.8))
+        top.add_patch(Circle((0, 0), R_mm, fill=False, color="0.3", lw=0.8))
         if a.impeller == "blade":
             angle = float(frame.impeller_angle)
             top.plot([-R_mm * np.cos(angle), R_mm * np.cos(angle)], [-R_mm * np.sin(angle), R_mm * np.sin(angle)],
@@ -176,7 +182,6 @@ def snapshot_figure(a: RunAnalysis, path: Path, revolutions=(0.0, 1.0, 3.0, 6.0,
         title += f"\n(INCOMPLETE RUN: stopped at {a.revolutions[-1]:.1f} rev)"  # its own line: fits two panels
     fig.suptitle(title, color="k" if a.complete else "#d62728", fontsize=10)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -33,7 +33,7 @@ from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
 from mixerlab.protocol.schedule import RECOLOUR, RUN, SETTLE, duration_s, reached_end
 from mixerlab.report.targets import run_targets
 
-COLOURINGS = ("quadrants", "annuli")
+PAPER_COLOURINGS = ("quadrants", "annuli")  # the paper's two (Table 1); the lab's settings.config.COLOURINGS adds "layers"
 PAPER_IMPELLERS = ("blade", "disc")  # Sinnott & Cleary's two: the cases of `reproduce` and `bench accuracy`
 PAPER_TABLE_1 = {("disc", "quadrants"): 65.0, ("disc", "annuli"): 7.0,
                  ("blade", "quadrants"): 87.0, ("blade", "annuli"): 75.0}
@@ -208,13 +208,13 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
         raise ValueError(f"{path}: no recolour frame (the run ended before spin-up finished)")
     ref = run.frame(start)
     depth = measure_bed(ref.x, ref.radius, R).depth_m
-    labels = {c: colour_labels(c, ref.x.astype(np.float64), R, depth, ref.impeller_angle) for c in COLOURINGS}
+    labels = {c: colour_labels(c, ref.x.astype(np.float64), R, depth, ref.impeller_angle) for c in PAPER_COLOURINGS}
     frames = range(start, run.n_frames)
     t = run.times[start:] - run.times[start]
     revolutions = t * abs(rpm) / 60.0
     cell = cell_diameters * diameter
     states = {c: [mixing_state(run.positions[k].astype(np.float64), labels[c], cell, COLOUR_CLASSES, min_count,
-                               n_shuffles, seed, regions) for k in frames] for c in COLOURINGS}
+                               n_shuffles, seed, regions) for k in frames] for c in PAPER_COLOURINGS}
     series = {c: _series(st, t, rpm) for c, st in states.items()}
     centroid = np.array([centroid_radius_in_diameters(run.positions[k].astype(np.float64), labels["quadrants"],
                                                       COLOUR_CLASSES, diameter) for k in frames])

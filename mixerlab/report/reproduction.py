@@ -16,7 +16,7 @@ from pathlib import Path
 from markdown_it import MarkdownIt
 
 from mixerlab.report.figures import run_figures, table1_figure
-from mixerlab.report.measures import COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis, analyze_run
+from mixerlab.report.measures import PAPER_COLOURINGS, PAPER_OSCILLATION_HZ, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis, analyze_run
 
 ASSUMPTIONS = ("The paper does not give the mixer's dimensions: each run's mixer below is an assumption of its "
                "preset (see the presets' comments and docs/PRESETS.md).")
@@ -36,7 +36,7 @@ def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
                        ("percent_from_start_at_13_rev", "% mixed after 13 rev, from the recolour state"),
                        ("lacey_at_13_rev", "Lacey index after 13 rev"),
                        ("paper_percent_mixed", "paper, Table 1")):
-        row = [f"{s[key][c]:.3g}" if s[key].get(c) is not None else "-" for c in COLOURINGS]
+        row = [f"{s[key][c]:.3g}" if s[key].get(c) is not None else "-" for c in PAPER_COLOURINGS]
         lines.append(f"| {label} | " + " | ".join(row) + " |")
     lines += ["", f"- settled bed: {1e3 * s['settled_bed_depth_m']:.1f} mm deep, solids fraction "
               f"{s['settled_solids_fraction']:.3f}",
@@ -74,7 +74,7 @@ def write_report(analyses: list[RunAnalysis], out: Path, title: str) -> tuple[Pa
     lines += [f"## Table 1: % mixed after {TABLE_1_REVOLUTIONS:.0f} revolutions", "",
               "| case | MixerLab | at revolutions | run | paper |", "|---|---|---|---|---|"]
     for a in analyses:
-        for c in COLOURINGS:
+        for c in PAPER_COLOURINGS:
             paper = PAPER_TABLE_1.get((a.impeller, c))
             lines.append(f"| {a.impeller} {c} | {a.percent_mixed_at(c):.0f} % | {a.revolutions_at():.1f} | "
                          f"{'complete' if a.complete else 'INCOMPLETE'} | " + (f"{paper:.0f} % |" if paper is not None else "- |"))
