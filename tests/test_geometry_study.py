@@ -35,3 +35,29 @@ def test_render_groups_points_and_marks_only_differences_that_count(tmp_path):
     assert f"**{d.diff:+.3g} [{d.low:+.3g}, {d.high:+.3g}]**" in rows["blade_height_m = 0.01"].split(" | ")[column]
     assert "**" not in rows["blade_height_m = 0.015"].split(" | ")[column]
     assert (tmp_path / "blade-fast-tornado.png").stat().st_size > 0
+
+
+def test_collect_appends_a_second_sweeps_runs_and_replaces_a_rerun(tmp_path, monkeypatch):
+    """A study run as two sweeps goes into one results file: --append keeps the first sweep's records
+    and name, adds the second's, and a run of the same settings and seed replaces its old record."""
+    import mixerlab.runner.status
+
+    monkeypatch.setattr(mixerlab.runner.status, "run_is_complete", lambda run: True)
+    monkeypatch.setattr(geometry, "measure", lambda run: {"score": float(run.stem[-1])})
+
+    def sweep(name: str, jobs: list[tuple[float, int]]):
+        runs = tmp_path / name / "runs"
+        runs.mkdir(parents=True)
+        for height, seed in jobs:
+            (runs / f"h{height}-{seed}.json").write_text(json.dumps(
+                {"job": 0, "impeller.blade_height_m": height, "seed": seed, "outcome": "ok"}))
+        return tmp_path / name
+
+    out = tmp_path / "study.json"
+    assert geometry.collect(sweep("first", [(0.02, 1), (0.02, 2)]), out) == 2
+    assert geometry.collect(sweep("second", [(0.01, 1), (0.02, 2)]), out, append=True) == 3
+    data = json.loads(out.read_text())
+    assert data["sweep"] == "first"
+    runs = sorted((r["settings"]["impeller.blade_height_m"], r["seed"]) for r in data["records"])
+    assert runs == [(0.01, 1), (0.02, 1), (0.02, 2)]
+    assert geometry.collect(sweep("third", [(0.015, 1)]), out) == 1  # without --append: that sweep alone

@@ -1,6 +1,7 @@
 """The geometry study (issue 27): each unstated dimension's effect on the paper's targets, with intervals.
 
     python -m mixerlab.report.geometry collect SWEEP_DIR RESULTS.json   # measure a sweep's finished runs
+    python -m mixerlab.report.geometry collect SWEEP_DIR RESULTS.json --append   # add them to its other runs
     python -m mixerlab.report.geometry render docs/geometry              # tables and the tornado plot
 
 `collect` measures every complete run of a sweep folder (`mixerlab sweep --out SWEEP_DIR`) with
@@ -65,8 +66,10 @@ def measure(path: Path) -> dict:
     }
 
 
-def collect(sweep_dir: Path, out: Path) -> int:
-    """Measure the sweep's finished runs (a job record beside a complete run) into out; returns how many."""
+def collect(sweep_dir: Path, out: Path, append: bool = False) -> int:
+    """Measure the sweep's finished runs (a job record beside a complete run) into out; returns how many.
+    With `append`, out's records of other runs (settings and seed) are kept and its sweep name too: a
+    study whose points ran as several sweeps goes into one results file."""
     from mixerlab.runner.status import run_is_complete
 
     records = []
@@ -80,9 +83,18 @@ def collect(sweep_dir: Path, out: Path) -> int:
         records.append({"settings": settings, "seed": record["seed"], "particles": record.get("particles"),
                         "wall_s": record.get("wall_s"),
                         "particle_steps_per_s": record.get("particle_steps_per_s"), **measure(run)})
+    name = sweep_dir.name
+    if append and out.exists():
+        old = json.loads(out.read_text())
+        new = {_run_key(r) for r in records}
+        name, records = old["sweep"], [r for r in old["records"] if _run_key(r) not in new] + records
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"sweep": sweep_dir.name, "records": records}, indent=1, default=_plain) + "\n")
+    out.write_text(json.dumps({"sweep": name, "records": records}, indent=1, default=_plain) + "\n")
     return len(records)
+
+
+def _run_key(record: dict) -> str:
+    return json.dumps([record["settings"], record["seed"]], sort_keys=True)
 
 
 def _plain(value):
@@ -187,11 +199,12 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("collect", help="measure a sweep's finished runs into a results file")
     c.add_argument("sweep_dir", type=Path)
     c.add_argument("out", type=Path)
+    c.add_argument("--append", action="store_true", help="keep the results file's records of other runs")
     r = sub.add_parser("render", help="tables.md and the tornado plots from the results files in a folder")
     r.add_argument("folder", type=Path)
     args = p.parse_args(argv)
     if args.what == "collect":
-        print(f"{collect(args.sweep_dir, args.out)} runs measured into {args.out}")
+        print(f"{collect(args.sweep_dir, args.out, args.append)} runs measured into {args.out}")
     else:
         print(f"wrote {render(args.folder)}")
     return 0
