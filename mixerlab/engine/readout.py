@@ -116,7 +116,7 @@ class Readout:
         arrays = half_lists(arrays)
         need = slots_needed(arrays, int(meta["rebuilds"]) % 2)
         if need > self.state.slots:
-            self._tree.destroy()
+            self._release()
             self._allocate(math.ceil(1.25 * need))
         self._ids = np.asarray(arrays["ids"]).copy()
         self.labels = np.asarray(arrays["labels"]).copy()
@@ -147,8 +147,8 @@ class Readout:
         return runtime.generation() == self._generation
 
     def close(self) -> None:
-        """Free the fields."""
-        self._tree.destroy()
+        """Give the fields back (engine/pool.py keeps them for the next Simulator of these shapes)."""
+        self._release()
 
     def _state_arrays(self) -> dict:
         s = self.state

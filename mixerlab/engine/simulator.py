@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 
 import numpy as np
 import taichi as ti
 
-from mixerlab.engine import runtime
+from mixerlab.engine import pool, runtime
 from mixerlab.model.budget import MAX_CELLS, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
@@ -134,15 +135,30 @@ class Simulator(Readout):
         self.dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(int), 1)
 
     def _allocate(self, slots: int) -> None:
+        """The fields for `slots` neighbours a particle: a kept set of the same shapes (engine/pool.py,
+        its kernels compiled already), else new ones."""
         n, imp = self.scene.n, self.scene.impeller
-        fb = ti.FieldsBuilder()
-        self.model = Model(fb, n, self.fp, self.friction, self.scene.guards, self._wall_kinds(), self.serial)
-        self.state = State(fb, n, slots, 3 + self.plates, int(np.prod(self.dims)), self.friction, self.fp)
-        if isinstance(imp, MeshImpeller):
-            self.model.mesh = MeshModel(imp.mesh, self._mesh_grid, self.fp, fb)
-            self.state.mesh = MeshSlots(n, self.fp, fb=fb)
-        self._tree = fb.finalize()
-        if isinstance(imp, MeshImpeller):
+        cells, walls_kind, mesh = int(np.prod(self.dims)), self._wall_kinds(), isinstance(imp, MeshImpeller)
+        mesh_shapes = ()
+        if mesh:
+            mesh_shapes = (imp.mesh.closed, *(np.shape(getattr(imp.mesh, attr)) for attr, _ in MeshModel._ARRAYS.values()),
+                           np.shape(self._mesh_grid.start), np.shape(self._mesh_grid.items))
+
+        def build() -> pool.FieldSet:
+            fb = ti.FieldsBuilder()
+            model = Model(fb, n, self.fp, self.friction, self.scene.guards, walls_kind, self.serial)
+            state = State(fb, n, slots, 3 + self.plates, cells, self.friction, self.fp)
+            if mesh:
+                model.mesh = MeshModel(imp.mesh, self._mesh_grid, self.fp, fb)
+                state.mesh = MeshSlots(n, self.fp, fb=fb)
+            return pool.FieldSet(fb.finalize(), model, state)
+
+        key = (self._generation, n, slots, 3 + self.plates, cells, str(self.fp), self.friction, self.scene.guards,
+               walls_kind, self.serial, mesh_shapes)
+        fields = pool.take(key, build)
+        self.model, self.state = fields.model, fields.state
+        self._release = weakref.finalize(self, pool.give, key, fields)
+        if mesh:
             self.model.mesh.load(imp.mesh, self._mesh_grid)
 
     def _load_model(self, scene: Scene) -> None:
@@ -202,7 +218,7 @@ class Simulator(Readout):
         """Reallocate the neighbour lists with room for `needed` partners, keeping all state."""
         saved = self._state_arrays()
         slots = math.ceil(1.25 * needed)
-        self._tree.destroy()
+        self._release()
         self._allocate(slots)
         self._load_model(self.scene)
         self._restore(saved)

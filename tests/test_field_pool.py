@@ -1,0 +1,42 @@
+"""A closed Simulator's fields are kept for the next one of the same shapes (engine/pool.py): that
+one compiles no kernel, and it steps exactly as a Simulator with new fields does (every kept field
+is zeroed first, so nothing of the earlier run leaks in: springs, touch bits, work, status)."""
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from mixerlab import Scene, Simulator
+from mixerlab.settings.config import Config
+
+SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
+
+
+def _compiled(kernel) -> int:
+    return len(kernel._primal.compiled_kernels)
+
+
+def test_a_kept_field_set_steps_as_new_fields_do_and_compiles_nothing():
+    from mixerlab.kernels import step as kernels_step
+
+    scene = Scene.from_config(Config.from_toml(SMOKE)).replace(rpm=200.0)
+    first = Simulator(scene)
+    first.step(400)  # springs, touch bits, work and the overlap maximum are all non-zero now
+    assert first.state.work.to_numpy().sum() > 0 and np.abs(first.state.xi.to_numpy()).max() > 0
+    model = first.model
+    first.close()
+    unguarded = Simulator(scene.replace(guards=False))  # the same shapes, other code compiled in: other fields
+    assert unguarded.model is not model and not unguarded.model.guards
+    compiled = _compiled(kernels_step.step)
+    kept = Simulator(scene)
+    assert kept.model is model  # the kept set, not a new one
+    kept.step(300)
+    assert _compiled(kernels_step.step) == compiled  # the kept set's kernels were compiled already
+    new = Simulator(scene)  # built while `kept` holds the set: fields of its own
+    assert new.model is not model and _compiled(kernels_step.step) > compiled
+    new.step(300)
+    ti.sync()
+    for name in ("x", "v", "omega", "xi", "work"):
+        np.testing.assert_array_equal(getattr(kept.state, name).to_numpy(), getattr(new.state, name).to_numpy(), name)
+    measured = lambda sim: {k: v for k, v in sim.diagnostics().items() if k != "steps_per_second"}  # noqa: E731
+    assert measured(kept) == measured(new)
