@@ -238,7 +238,7 @@ def test_the_lab_offers_the_shipped_meshes_and_switches_to_one(ctrl):
     assert not impeller_intrusions(snap.frame.x, r, pitched, snap.frame.impeller_angle, 0.02 * 2 * r.mean()).any()
     snap = ctrl.wait_for(lambda s: s.status["steps"] > snap.status["steps"] + 300, 120)
     assert snap.status["phase"] == "running" and snap.status["max_overlap"] < 0.1
-    assert snap.status["impeller_torque_Nm"] != 0.0
+    assert snap.status["impeller_torque_Nm"] > 0  # the bed resists the impeller turning at +rpm
 
 
 def test_stability_guard_pauses_and_reports(ctrl):
@@ -272,9 +272,12 @@ def test_slow_subscriber_never_slows_the_loop_and_mixing_is_tracked(ctrl):
     assert len(fast) >= 10 and len(slow) <= 5
     assert fast == sorted(fast) and s2.dropped > 0  # the slow one saw only the latest snapshots
     assert ctrl.chunks > chunks + 20
-    curve = ctrl.latest().curve
+    latest = ctrl.latest()
+    curve, status = latest.curve, latest.status
     assert len(curve.revolutions) >= 3 and np.all(np.diff(curve.revolutions) >= 0)
+    assert curve.revolutions[0] == 0.0  # the curve restarted at the recolour
+    assert curve.revolutions[-1] <= status["revolutions_since_recolour"] <= status["revolutions"]
     assert np.isfinite(curve.quadrants).all() and np.isfinite(curve.annuli).all()
-    status = ctrl.latest().status
+    assert (status["percent_mixed_quadrants"], status["percent_mixed_annuli"]) == (curve.quadrants[-1], curve.annuli[-1])
     assert status["publish_fps"] <= ctrl.publish_hz * 1.3  # capped
     assert status["revolutions_since_recolour"] > 0

@@ -58,13 +58,14 @@ def test_dt_refusal_names_tc_and_dt():
 
 def test_levitation_paper_parameters_and_e1():
     """Kuo et al. (2002) saw particles levitate; the paper did not. After 5 revolutions, under 1 % of
-    the particles are more than 5 d above the settled bed at e = 0.9; e = 1 is reported."""
+    the particles are more than 5 d above the settled bed, at e = 0.9 and at e = 1 with friction
+    (measured 0.00 % at both, docs/STABILITY.md: this model does not levitate either)."""
     paper = run_named("paper-e09-levitation")
     elastic = run_named("elastic-e1-friction")
     _assert_stable(paper)
     _assert_stable(elastic)
     assert paper.levitating < 0.01
-    print(f"levitating after 5 rev: e = 0.9: {100 * paper.levitating:.2f} %, e = 1: {100 * elastic.levitating:.2f} %")
+    assert elastic.levitating < 0.01
 
 
 def test_long_run_20_revolutions():

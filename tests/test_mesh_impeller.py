@@ -2,7 +2,7 @@
 alike at faces, edges and corners (forces, the particle's torque, the impeller's torque and power),
 a bed stirred by each follows the same path over a short stretch, the mesh contacts survive
 re-sorting and save/load bit for bit, the preset runs end to end with its torque in the run file,
-and the sweep machinery finds no mixing difference between the two blades.
+and the sweep machinery runs a mesh blade's jobs.
 
 Tolerances: single spheres are float64, so the mesh's closest points (other arithmetic than the
 box's clamp) agree to ~1e-15 m and the forces to 1e-9 relative. A stirred bed is float32 and
@@ -95,11 +95,16 @@ def _stirred(impeller, steps: int, save_at: int | None = None):
 
 def test_a_bed_stirred_by_the_mesh_blade_follows_the_analytic_blade():
     """The smoke bed (its own blade, turning at 200 rpm, re-sorted every 2 rebuilds) over 300 steps:
-    positions within 1e-6 m of the analytic blade's, with many mesh contacts on the way."""
+    positions within 1e-6 m of the analytic blade's, with many mesh contacts on the way; the mean
+    impeller torque and power over the 300 steps agree to 1e-5 relative (the float32 forces differ by
+    the ulps of the closest points' arithmetic, 6e-8 relative each; measured 7e-7)."""
     config = Config.from_toml(ROOT / "presets" / "smoke.toml")
     blade = Scene.from_config(config).impeller
     analytic, mesh = _stirred(blade, 300), _stirred(as_mesh(blade), 300)
     assert np.abs(mesh.frame().x - analytic.frame().x).max() < 1e-6
+    (torque_a, power_a), (torque_m, power_m) = analytic.take_impeller_means(), mesh.take_impeller_means()
+    assert torque_a > 0 and torque_m == pytest.approx(torque_a, rel=1e-5)
+    assert power_m == pytest.approx(power_a, rel=1e-5)
     assert mesh.diagnostics()["mesh_contacts_dropped"] == 0
     assert mesh.diagnostics()["rebuilds"] > 4  # the mesh slots were carried through re-sorting
 
@@ -145,29 +150,30 @@ def test_a_bad_mesh_setting_is_one_line_and_exit_2(tmp_path, setting, message):
     assert len(done.stderr.strip().splitlines()) == 1 and not out.exists()
 
 
-def test_the_sweep_finds_no_difference_between_the_mesh_and_the_analytic_blade(tmp_path):
-    """The smoke mixer's blade as a mesh against the analytic plates, 2 seeds each on a local cluster
-    (the sweep machinery of `mixerlab sweep`; the fast-fidelity study with 4 seeds a point is
-    presets/sweeps/mesh-blade.toml, docs/PERFORMANCE.md): every job runs to the end, % mixed does not
-    differ at 95 % (the Welch interval of the difference holds 0) and the mean run-stage torques
-    agree within 25 % (the fills differ: the mesh is kept clear in 3-D, the plates as columns)."""
+def test_the_sweep_runs_the_mesh_blade_as_an_ordinary_job(tmp_path):
+    """The smoke mixer's blade as a mesh beside the analytic plates, one seed each, through `mixerlab
+    sweep` on a local cluster: both jobs run to the end with the measures of `mixerlab analyze`, and in
+    both the bed resists the turning blade. No statistical claim: the fills differ (the mesh is kept
+    clear in 3-D, the plates as columns), so two seeds could not decide one; the blades agree on
+    identical states (the tests above), and presets/sweeps/mesh-blade.toml compares them with 4 seeds."""
     config = Config.from_toml(ROOT / "presets" / "smoke.toml")
     blade = Scene.from_config(config).impeller
     stl = tmp_path / "smoke-blade.stl"
     blade.mesh().export(stl)
     sweep_file = tmp_path / "smoke-mesh.toml"
-    sweep_file.write_text(f'base = "smoke"\nseeds = 2\nreference = {{ "impeller.type" = "blade" }}\n'
+    sweep_file.write_text(f'base = "smoke"\nseeds = 1\nreference = {{ "impeller.type" = "blade" }}\n'
                           f'[set]\n"impeller.mesh_path" = "{stl}"\n[axes]\n"impeller.type" = ["blade", "mesh"]\n')
     out = tmp_path / "out"
     done = subprocess.run([sys.executable, "-m", "mixerlab.cli", "sweep", str(sweep_file), "--workers", "2",
                            "--out", str(out)], capture_output=True, text=True, env=ENV, timeout=900)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "4 jobs (4 run now, 0 finished before): 4 ok" in done.stdout
-    points = {(p["impeller.type"], p["measure"]): p for p in json.loads((out / "points.json").read_text())}
-    mixed = points[("mesh", "percent_mixed_at_13_rev.quadrants")]
-    assert mixed["diff_ci95_low"] <= 0 <= mixed["diff_ci95_high"] and not mixed["counts"]
-    torque_mesh, torque_blade = points[("mesh", "mean_torque_run_Nm")], points[("blade", "mean_torque_run_Nm")]
-    assert torque_blade["mean"] > 0 and torque_mesh["mean"] == pytest.approx(torque_blade["mean"], rel=0.25)
+    assert "2 jobs (2 run now, 0 finished before): 2 ok" in done.stdout
+    results = {r["impeller.type"]: r for r in json.loads((out / "results.json").read_text())}
+    for kind in ("blade", "mesh"):
+        run = read_run(out / results[kind]["run"])
+        assert run.parameters["impeller"]["type"] == kind
+        assert isinstance(results[kind]["percent_mixed_at_13_rev.quadrants"], float)
+        assert results[kind]["mean_torque_run_Nm"] > 0  # the bed resists the blade at +rpm
 
 
 def test_another_mesh_file_at_the_same_path_is_another_run_and_another_bed(tmp_path, monkeypatch):
