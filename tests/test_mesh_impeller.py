@@ -85,6 +85,7 @@ def _stirred(impeller, steps: int, save_at: int | None = None):
     if save_at is not None:
         sim.step(save_at)
         arrays, meta = sim.save_state()
+        sim.close()  # its fields (and compiled kernels) go to the next Simulator (engine/pool.py)
         sim = Simulator(scene)
         sim.load_state(arrays, meta)
         sim.step(steps - save_at)
@@ -114,9 +115,12 @@ def test_mesh_contacts_survive_save_and_load_bit_for_bit():
     that never stopped (the mesh slots' springs and points are part of the state)."""
     config = Config.from_toml(ROOT / "presets" / "smoke.toml")
     blade = as_mesh(Scene.from_config(config).impeller)
-    straight, resumed = _stirred(blade, 240), _stirred(blade, 240, save_at=130)
-    assert np.array_equal(straight.frame().x, resumed.frame().x)
-    assert np.array_equal(straight.frame().v, resumed.frame().v)
+    straight = _stirred(blade, 240)
+    x, v = straight.frame().x, straight.frame().v
+    straight.close()
+    resumed = _stirred(blade, 240, save_at=130)
+    assert np.array_equal(x, resumed.frame().x)
+    assert np.array_equal(v, resumed.frame().v)
 
 
 def test_the_pitched_preset_runs_and_records_its_torque(tmp_path):

@@ -1,0 +1,100 @@
+"""The lab in a classroom, in a real browser: one teacher's page and two students' pages at once
+(Debian chromium driven by playwright). The students' clicks change nothing, the teacher's do, and
+every page draws the chart's lines. With MIXERLAB_SCREENSHOTS=DIR the pages' screenshots are kept
+in DIR (docs/classroom/ holds the ones docs/CLASSROOM.md shows)."""
+from __future__ import annotations
+
+import io
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.test_browser import CHROMIUM, FLAGS, SMOKE, STROKES, control, free_port, particle_pixels
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+Image = pytest.importorskip("PIL.Image", reason="Pillow is needed to read the screenshot")
+pytestmark = [pytest.mark.browser, pytest.mark.slow,
+              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is missing")]
+
+TOKEN = "classroom-browser-test-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def room():
+    """A classroom lab and three pages: the teacher's (its URL carries the token) and two students'."""
+    from mixerlab.lab.classroom import Classroom
+    from mixerlab.lab.serve import serve
+
+    out = io.StringIO()
+    lab = serve(SMOKE, port=free_port(), overrides=["protocol.settle_s=0.01"], bed_cache=None, block=False,
+                wait_ready=120, out=out, classroom=Classroom(TOKEN))
+    teacher_url = next(line.strip() for line in out.getvalue().splitlines() if TOKEN in line)
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
+        pages = {}
+        for name, url in (("teacher", teacher_url), ("student 1", lab.url), ("student 2", lab.url)):
+            page = browser.new_context(viewport={"width": 1000, "height": 700}).new_page()
+            page.set_default_timeout(120_000)  # three pages of software WebGL on two cores
+            page.goto(url)
+            page.wait_for_function("() => [...document.querySelectorAll('canvas')].some((c) => c.width > 100)")
+            pages[name] = page
+        yield lab, pages
+        browser.close()
+    lab.close()
+
+
+def click_rpm(page, fraction: float) -> None:
+    """Click the rpm slider's track at `fraction` of its length (0..300 rpm)."""
+    box = control(page, "Speed (rpm)").locator(".mantine-Slider-track").bounding_box()
+    page.mouse.click(box["x"] + fraction * box["width"], box["y"] + 0.5 * box["height"])
+
+
+def keep(page, name: str) -> None:
+    folder = os.environ.get("MIXERLAB_SCREENSHOTS")
+    if folder:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(Path(folder) / f"{name.replace(' ', '-')}.png"))
+
+
+def test_students_cannot_move_the_controls_and_the_teacher_can(room):
+    lab, pages = room
+    ctrl = lab.controller
+    deadline = time.monotonic() + 60
+    while len(lab.server.server.get_clients()) < 3:  # a page's websocket may still be connecting
+        assert time.monotonic() < deadline, f"{len(lab.server.server.get_clients())} of 3 pages connected"
+        pages["teacher"].wait_for_timeout(200)
+    assert len(lab.server.server.get_clients()) == 3
+    start = ctrl.latest().status["target_rpm"]
+    for name in ("student 1", "student 2"):
+        refused = len(lab.server.gate.refused)
+        click_rpm(pages[name], 0.9)
+        pages[name].get_by_role("button", name="Pause").click()
+        deadline = time.monotonic() + 30
+        while len(lab.server.gate.refused) < refused + 2:
+            assert time.monotonic() < deadline, "the student's clicks never reached the server"
+            pages[name].wait_for_timeout(200)
+        pages[name].get_by_text("read-only", exact=False).first.wait_for(timeout=30_000)  # told, on that page
+    pages["teacher"].wait_for_timeout(1000)
+    status = ctrl.latest().status
+    assert status["target_rpm"] == start and status["phase"] == "running" and not ctrl.pending()
+    click_rpm(pages["teacher"], 0.2)  # the teacher's click: 60 rpm
+    snap = ctrl.wait_for(lambda s: s.status["target_rpm"] != start, 30)
+    assert 45 <= snap.status["target_rpm"] <= 75
+
+
+def test_every_page_draws_the_particles_and_the_chart_lines(room):
+    lab, pages = room
+    lab.controller.recolour()
+    pages["teacher"].wait_for_timeout(6000)  # a few points of % mixed after the recolour
+    for name, page in pages.items():
+        coloured, _ = particle_pixels(page.screenshot())
+        assert coloured > 2000, f"{name}: only {coloured} particle-coloured pixels"
+        png = page.locator(".uplot-container canvas").first.screenshot()
+        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float)
+        for series, rgb in STROKES.items():
+            drawn = int((np.linalg.norm(img - np.array(rgb, float), axis=-1) < 40).sum())
+            assert drawn > 100, f"{name}: only {drawn} pixels of the {series} line in the chart"
+        keep(page, name)
