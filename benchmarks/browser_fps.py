@@ -66,7 +66,8 @@ def measure(name: str, seconds: float, settle_timeout: float, clients: int = 1) 
                 page.on("websocket", lambda ws, frames=frames: ws.on(
                     "framereceived", lambda payload: frames.append(time.monotonic()) if len(payload) >= 12 * n else None))
                 page.goto(lab.url)
-                page.wait_for_selector("canvas", timeout=120_000)
+                page.wait_for_function("() => [...document.querySelectorAll('canvas')].some((c) => c.width > 100)",
+                                       timeout=300_000)  # the 3-D view's canvas, drawn
                 pages.append(page)
                 big.append(frames)
             pages[0].wait_for_timeout(3000)  # warm up: first cloud, shaders
