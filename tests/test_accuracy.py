@@ -14,6 +14,8 @@ from mixerlab.report.measures import PAPER_IMPELLERS
 from mixerlab.studies.accuracy import FACTORS, MIXED, cell, overall, verdict
 from mixerlab.cli import main
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 # the energy guard never trips in these runs and a guard does not change a trajectory: the same runs twice
 NULL = '''base = "accuracy"
 seeds = 5

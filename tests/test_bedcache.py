@@ -73,6 +73,7 @@ def _run(out: Path, cache: Path) -> subprocess.CompletedProcess:
                            "--bed-cache", str(cache)], env=env, capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_a_cached_bed_is_reused_and_the_run_continues_bit_for_bit(tmp_path):
     cache = tmp_path / "beds"
     miss, hit = tmp_path / "miss.h5", tmp_path / "hit.h5"

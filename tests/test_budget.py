@@ -21,6 +21,7 @@ from mixerlab.model.scene import Scene
 SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 def test_field_estimate_matches_the_allocated_fields(precision):
     """The estimate is within 5 % of the bytes of every field the simulator made (per particle, and

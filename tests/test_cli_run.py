@@ -21,6 +21,8 @@ from mixerlab.analysis.labels import colour_labels
 from mixerlab.protocol import OBSERVABLES, RECOLOUR, SETTLE, STAGES
 from mixerlab.runner.run import settle_line
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 SMOKE = str(PRESETS / "smoke.toml")
 QUIET = ["--quiet", "--no-bed-cache"]

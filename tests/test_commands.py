@@ -6,6 +6,8 @@ import pytest
 
 from mixerlab.cli import main
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):

@@ -4,6 +4,8 @@ import pytest
 
 from mixerlab import Material, Scene, Shell, Simulator
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 R = 0.00075
 
 

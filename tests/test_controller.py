@@ -17,6 +17,8 @@ from mixerlab.model.geometry import MeshImpeller
 from mixerlab.model.scene import Blade, Disc
 from mixerlab.engine.simulator import SimulationError
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
 FAST = ["protocol.settle_s=0.01"]  # a short settle: these tests are about the controller
 

@@ -1,7 +1,10 @@
 """Hard case 11: particles exactly on cell boundaries, on the axis and on the blade's mid-plane."""
 import numpy as np
+import pytest
 
 from mixerlab import Blade, Scene, Shell, Simulator
+
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
 
 R = 0.00075
 

@@ -1,8 +1,11 @@
 """Same scene, seed and thread count: bit-identical trajectories."""
 import numpy as np
+import pytest
 
 from mixerlab import Blade, Scene, Simulator
 from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
+
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
 
 
 def _dense_bed():

@@ -32,6 +32,7 @@ def test_collision_time_formula():
     assert m.zeta == pytest.approx(-math.log(0.9) / math.sqrt(math.pi**2 + math.log(0.9) ** 2))
 
 
+@pytest.mark.slow
 def test_escaped_particle_stops_with_diagnosis():
     scene = Scene.from_arrays([[0.0, 0.0, 0.01]], velocities=[[0, 0, 30.0]], radii=R, shell=Shell(0.01, 0.02))
     sim = Simulator(scene)
@@ -47,6 +48,7 @@ def test_non_finite_state_stops_with_diagnosis():
         sim.step(3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["x", "v", "omega"])
 def test_nan_in_any_state_array_stops_with_diagnosis(name):
     """A NaN (as from a blown-up contact) in a position, velocity or spin trips the guard on the
@@ -80,12 +82,14 @@ def test_unavailable_arch_is_a_clear_error():
         pytest.skip("this machine has a CUDA device")
 
 
+@pytest.mark.slow
 def test_frictionless_scene_keeps_no_history():
     sim = Simulator(_pair(particle_particle=Material(friction=0.0)))
     assert not sim.friction and sim.state.xi.shape == (2, 1, 1)
     assert Simulator(_pair()).state.xi.shape[1] == 2
 
 
+@pytest.mark.slow
 def test_save_and_load_state_continue_bit_for_bit():
     rng = np.random.default_rng(0)
     x = np.array([[i * 1.6e-3, j * 1.6e-3, 1e-3 + k * 1.6e-3] for i in range(6) for j in range(6) for k in range(4)])
@@ -151,6 +155,7 @@ def test_energy_budget_flags_a_gain_without_input():
         budget.check()
 
 
+@pytest.mark.slow
 def test_impeller_work_accounts_for_energy_gain():
     """A blade accelerating a bed: kinetic + potential energy gained never exceeds the impeller's work."""
     from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
@@ -170,6 +175,7 @@ def test_impeller_work_accounts_for_energy_gain():
     assert gain < allowance
 
 
+@pytest.mark.slow
 def test_start_overlapping_a_wall_is_refused():
     from mixerlab import Blade
 

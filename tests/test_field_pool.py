@@ -4,10 +4,13 @@ is zeroed first, so nothing of the earlier run leaks in: springs, touch bits, wo
 from pathlib import Path
 
 import numpy as np
+import pytest
 import taichi as ti
 
 from mixerlab import Scene, Simulator
 from mixerlab.settings.config import Config
+
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
 
 SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
 

@@ -8,6 +8,8 @@ import pytest
 
 from mixerlab.studies.stability import run_named
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 
 def _assert_stable(r):
     assert r.outcome == "stable", r.message

@@ -31,6 +31,7 @@ def _contact_time(overlaps, dt):
     return (t_out - t_in) * dt
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("precision", ["float32", "float64"])
 def test_head_on_sphere_sphere(precision):
     """e = 0.9 at 1 m/s closing speed, at the default dt = t_c/20.
@@ -61,6 +62,7 @@ def test_head_on_sphere_sphere(precision):
     assert np.allclose(restitutions, 0.9, rtol=0.012)
 
 
+@pytest.mark.slow
 def test_sphere_floor_impact():
     """Normal impact on the floor at 1 m/s: e within 0.5 %, contact time within 1 % of t_c(m_eff = m)."""
     wall = Material(restitution=0.9, friction=0.4)
@@ -115,6 +117,7 @@ def test_incline_rolls_without_slipping():
     assert np.allclose(vx[-1], spin[-1], rtol=0.02)
 
 
+@pytest.mark.slow
 def test_incline_slides():
     """tan(theta) > 7/2 mu: a = g (sin(theta) - mu cos(theta)) within 2 %, and it slips."""
     a, vx, spin, theta, g = _incline(60.0, 0.4)
@@ -122,6 +125,7 @@ def test_incline_slides():
     assert vx[-1] > 1.2 * spin[-1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damping, want, rel", [("clamped", 0.9, 5e-4), ("dashpot", 0.902026, 5e-4)])
 def test_measured_restitution_of_the_damping_conventions(damping, want, rel):
     """Head-on at a converged dt (9e-8 s, float64): "clamped" rebounds with the asked e = 0.9 to

@@ -20,6 +20,8 @@ from mixerlab.app.server import LabServer
 from mixerlab.lab.controller import Controller
 from mixerlab.lab.serve import PRESET_DIR, shipped_presets
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 OPENED: list[str] = []   # every path opened in this process while WATCH is set (an audit hook)
 WATCH: list[str] = []
 

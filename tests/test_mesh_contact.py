@@ -136,6 +136,7 @@ def test_kernel_band_is_the_one_the_tolerance_assumes():
     assert kernel_mesh.BAND == model_mesh.BAND
 
 
+@pytest.mark.slow
 def test_mesh_plate_equals_analytic_plate(rt, plate):
     """A box mesh of one plate and kernels.walls.blade_contact agree at faces, edges, corners and a
     centre less than r inside, at three impeller angles: overlap, normal and contact point (a still
@@ -167,6 +168,7 @@ def test_mesh_plate_equals_analytic_plate(rt, plate):
         assert np.allclose(got["moment"], ref["moment"], rtol=0, atol=f_tol * PLATE_HI[0])
 
 
+@pytest.mark.slow
 def test_centre_deep_inside_or_on_the_surface_gives_no_nan(rt, plate):
     """Deeper than r inside the plate the mesh gives nothing (a documented limit); a centre exactly on
     a face, an edge or a corner gets one finite push, K_N r along a face normal there."""
@@ -228,6 +230,7 @@ def _one_plane_contact(got, tolerance, sign=1.0, delta=0.2 * R):
     assert tilt.max() <= tolerance / (R - delta) + REL
 
 
+@pytest.mark.slow
 def test_flat_patch_gives_one_contact_everywhere(rt, patches):
     """Spheres (overlap 0.2 r) along paths over the patches: across and along the square's shared
     diagonal, across the grid's edges and through its centre vertex (6 triangles), over the fan's
@@ -318,6 +321,7 @@ def l_prism(rt):
     return fields(tm)
 
 
+@pytest.mark.slow
 def test_concave_corner_gives_two_contacts(rt, l_prism):
     """In the inside corner of the L a sphere touches the floor (overlap d1) and the wall (d2): two
     contacts, K_N (d2 x + d1 z); beside the corner, one. With one history slot the shallower of the
@@ -336,6 +340,7 @@ def test_concave_corner_gives_two_contacts(rt, l_prism):
     assert np.allclose(one["force"], K_N * np.array([d2, 0, 0]), rtol=0, atol=REL * K_N * d2)
 
 
+@pytest.mark.slow
 def test_grid_equals_all_triangles(rt):
     """The brute-force twin: on a pitched impeller, mesh_sum over the grid's cell and over a
     one-cell grid (every triangle, in the same order) give identical forces, torques, overlaps,

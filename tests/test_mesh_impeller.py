@@ -25,6 +25,8 @@ from mixerlab.model.geometry import MeshImpeller
 from mixerlab.model.mesh import ImpellerMesh
 from mixerlab.settings.config import Config
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 R = 0.00075
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false")

@@ -5,6 +5,8 @@ import pytest
 from mixerlab import Material, Scene, Simulator
 from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 
 def _dense(rng, n=3000, box=0.016):
     """Random positions (overlaps allowed, so the overlap guard is lifted) with 1:2 polydisperse radii,

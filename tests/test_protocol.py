@@ -53,6 +53,7 @@ def test_schedule_ramps_the_impeller_up_and_lengthens_the_spinup_by_half_the_ram
         0.0, 0.0, 0.02, 0.5, 0.98, 1.0, 1.0, 1.0]
 
 
+@pytest.mark.slow
 def test_protocol_ramp_turns_the_impeller_the_requested_revolutions():
     """The smoke scene is ramped over a quarter of its spin-up; the impeller angle at recolouring
     is spinup_revolutions x 2 pi, to within the half step the discrete ramp adds (omega dt / 2)."""
@@ -177,6 +178,7 @@ def test_random_fill_refuses_more_than_its_column_takes():
         fill_shell(config, np.random.default_rng(1), impeller_for(config))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fill, settle_s", [("lattice", 0.15), ("random", 0.25)])
 def test_settled_bed_reaches_the_target_depth(tmp_path, fill, settle_s):
     """SLOW (5-15 s on two shared cores): ~1800 spheres of 3 mm settle in a 60 mm shell, run through

@@ -24,6 +24,8 @@ from mixerlab.settings.config import Config
 from mixerlab.settings.presets import PRESET_DIR
 from tests.test_lab_security import HostileClient, free_port, wait_until
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 TOKEN = "teacher-token-for-tests-0123456789"
 
 

@@ -12,6 +12,8 @@ from mixerlab.protocol import RECOLOUR, RUN
 from mixerlab.report.measures import PAPER_COLOURINGS, analyze_run
 from mixerlab.report.reproduction import analyze
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 
 def _rigid_run(path, spin=3.0, frames=80, frame_dt=0.05, protocol=ProtocolConfig()):
     """A bed turning rigidly at `spin` rad/s and gaining a sine wobble in z at 2.5 Hz, written as a

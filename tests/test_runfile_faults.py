@@ -74,6 +74,7 @@ def _checkpoint_time(out: Path) -> str:
 
 
 # ----- 1. one writer per run file ---------------------------------------------------------------
+@pytest.mark.slow
 def test_a_second_writer_is_refused_while_the_first_runs_and_destroys_nothing(env, tmp_path):
     out, lock = tmp_path / "E.h5", tmp_path / ".E.h5.lock"
     ckpt = out.with_suffix(".ckpt.h5")
@@ -109,6 +110,7 @@ with RunLock(sys.argv[1]):
 """
 
 
+@pytest.mark.slow
 def test_the_lock_of_a_dead_process_is_taken_over(env, tmp_path):
     out, lock = tmp_path / "E.h5", tmp_path / ".E.h5.lock"
     holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(out)], stdout=subprocess.PIPE, text=True)
@@ -129,6 +131,7 @@ def test_the_lock_of_a_dead_process_is_taken_over(env, tmp_path):
 
 
 # ----- 2. write failures --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_file_size_limit_mid_run_ends_with_one_line_and_resume_finishes_bit_for_bit(reference, env, tmp_path):
     limit = int(0.75 * reference.stat().st_size)
     assert reference.with_suffix(".ckpt.h5").stat().st_size < limit  # the checkpoints still fit
@@ -187,6 +190,7 @@ def _fill(disk: Path) -> Path:
     return ballast
 
 
+@pytest.mark.slow
 def test_a_disk_filling_up_mid_run_ends_with_one_line_and_resume_finishes_bit_for_bit(reference, env, small_disk):
     disk = small_disk(16 << 20)  # room for the run, until another file takes it
     out = disk / "E.h5"
@@ -234,6 +238,7 @@ def killed(tmp_path_factory, env) -> tuple[Path, int, list[int]]:
     return out, frames, ends
 
 
+@pytest.mark.slow
 def test_resume_rebuilds_a_run_file_truncated_after_its_checkpoint_bit_for_bit(reference, env, killed, tmp_path):
     source, frames, ends = killed
     out = _copy_run(source, tmp_path)
@@ -286,6 +291,7 @@ THEIRS = [".E.ckpt.h5.k1ll3d_1.tmp", ".E.ckpt.h5.zz9_0abc.tmp", ".E.h5.r3bu1ld_.
 OTHERS = [".F.ckpt.h5.k1ll3d_1.tmp", ".E.h5.ckpt.h5.k1ll3d_1.tmp", "E.ckpt.h5.k1ll3d_1.tmp", ".E.ckpt.h5.tmp"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how", ["--resume", "--overwrite"])
 def test_resume_and_overwrite_remove_the_temporaries_of_their_run_only(reference, env, tmp_path, how):
     out = _copy_run(reference, tmp_path, "E.h5")

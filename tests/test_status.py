@@ -17,6 +17,8 @@ from mixerlab.io import RunWriter, load_checkpoint, mark_stopped, read_run
 from mixerlab.report.measures import analyze_run
 from mixerlab.report.reproduction import analyze
 
+pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
+
 PRESETS = Path(__file__).resolve().parent.parent / "presets"
 SMOKE = str(PRESETS / "smoke.toml")
 ENV = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false")

@@ -49,6 +49,7 @@ def smoke_dt(tmp_path_factory):
     return out, stdout.getvalue()
 
 
+@pytest.mark.slow
 def test_shipped_sweep_runs_on_a_local_cluster_into_tables(smoke_dt):
     out, stdout = smoke_dt
     assert "4 jobs (4 run now, 0 finished before): 4 ok, 0 guard stops, 0 failed" in stdout
@@ -75,6 +76,7 @@ def test_shipped_sweep_runs_on_a_local_cluster_into_tables(smoke_dt):
     assert mixed["counts"] == d.counts
 
 
+@pytest.mark.slow
 def test_second_sweep_reruns_nothing(smoke_dt, monkeypatch, capsys, tmp_path):
     out, _ = smoke_dt
     runs = sorted((out / "runs").iterdir())
@@ -98,6 +100,7 @@ def _alive(group: int) -> list[str]:
     return [line for line in ps.splitlines() if line.split()[1][0] != "Z"]
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_keeps_its_finished_jobs_and_leaves_no_run_behind(tmp_path, capsys):
     """`kill PID` of the sweep while its second job runs: the first job's record stays, the running
     `mixerlab run` stops with its worker, and the next sweep runs only the second job."""
@@ -158,6 +161,7 @@ def scheduler(tmp_path):
         log.close()
 
 
+@pytest.mark.slow
 def test_sweep_through_a_separate_scheduler_with_a_guard_stop(scheduler, tmp_path, capsys):
     """One point runs to the end, the other trips the speed guard: reported as such, never averaged."""
     path = tmp_path / "guard.toml"

@@ -23,6 +23,7 @@ SMOKE = Path(__file__).resolve().parent.parent / "presets" / "smoke.toml"
 ENV = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("side", [1, -1])
 def test_static_torque_of_a_sphere_held_against_the_blade(side):
     """A sphere pressed onto a face of the resting blade by gravity along -side y (no floor) at
@@ -95,6 +96,7 @@ def test_power_integrates_to_the_impeller_work_and_is_spin_times_torque():
     assert (f["power"][f["stage"] <= SETTLE] == 0).all() and np.isfinite(f["torque"]).all()
 
 
+@pytest.mark.slow
 def test_means_survive_save_and_load_mid_interval():
     """A state saved between two frames carries the work and angular impulse not yet taken: the
     next frame's means after load_state are those of the uninterrupted run, bit for bit."""
@@ -118,6 +120,7 @@ def _smoke_run(out: Path, *overrides: str) -> Path:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("overrides, sign", [(("impeller.type=disc",), 1), (("impeller.direction=-1",), -1)])
 def test_run_file_torque_has_the_sign_of_the_spin_and_the_report_shows_it(tmp_path, drawn, overrides, sign):
     """The disc at +rpm and the blade turning clockwise: the run file holds the torque and power of

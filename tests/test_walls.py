@@ -9,6 +9,7 @@ from mixerlab import Blade, Disc, Material, Scene, Shell, Simulator
 R = 0.00075
 
 
+@pytest.mark.slow
 def test_particle_on_disc_turns_with_it():
     """A sphere released at rest on the disc is carried round. Rolling without slipping, a lone
     sphere on a turntable circles the axis at (2/7) of the table's rate on its starting radius
@@ -42,6 +43,7 @@ def test_particle_beyond_disc_stays_put():
     assert np.abs(sim.frame().v[0]).max() < 1e-4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("direction", [1, -1])
 def test_blade_pushes_particle_ahead(direction):
     """A particle just ahead of the turning blade is pushed along the blade's motion: its azimuthal
