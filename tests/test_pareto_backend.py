@@ -27,13 +27,17 @@ print(matplotlib.get_backend(), plt.get_fignums())
 """
 
 
-def test_pareto_leaves_the_callers_backend_and_pyplot_alone(tmp_path):
-    png = tmp_path / "pareto.png"
-    done = subprocess.run([sys.executable, "-c", SCRIPT, str(png)], cwd=ROOT, capture_output=True, text=True,
+def _draws_leaving_the_backend_alone(script: str, png: Path) -> None:
+    """Run script (it draws into png, then prints the backend and pyplot's figures) in a fresh Python."""
+    done = subprocess.run([sys.executable, "-c", script, str(png)], cwd=ROOT, capture_output=True, text=True,
                           timeout=120, env={k: v for k, v in os.environ.items() if k != "MPLBACKEND"})
     assert done.returncode == 0, done.stderr
     assert done.stdout.split("\n")[0] == "svg []"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_pareto_leaves_the_callers_backend_and_pyplot_alone(tmp_path):
+    _draws_leaving_the_backend_alone(SCRIPT, tmp_path / "pareto.png")
 
 
 FIGURES = """
@@ -54,9 +58,4 @@ print(matplotlib.get_backend(), plt.get_fignums())
 def test_the_report_figures_leave_the_callers_backend_and_pyplot_alone(tmp_path):
     """Importing mixerlab.report.figures and drawing one of its figures: the backend is still the
     caller's, pyplot holds no figure, and the PNG is written."""
-    png = tmp_path / "table1.png"
-    done = subprocess.run([sys.executable, "-c", FIGURES, str(png)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=120, env={k: v for k, v in os.environ.items() if k != "MPLBACKEND"})
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.split("\n")[0] == "svg []"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    _draws_leaving_the_backend_alone(FIGURES, tmp_path / "table1.png")

@@ -76,24 +76,7 @@ def deck_text(scene: Scene, table: dict, steps: int, warmup: int, repeats: int, 
             f"side out units box rotate v_theta{k} 0 0 0 0 0 1",
             f"fix             blade{k} all wall/gran/region {wall} region plate{k}",
         ]
-    lines += [
-        "fix             integr all nve/sphere",
-        "",
-        "# sanity: atom count, mean speed, mean azimuthal speed (> 0: anticlockwise about +z), furthest radius and height",
-        "variable        spd atom sqrt(vx*vx+vy*vy+vz*vz)",
-        "variable        rxy atom sqrt(x*x+y*y)",
-        "variable        vth atom (x*vy-y*vx)/(v_rxy+1e-12)",
-        "compute         vmean all reduce ave v_spd",
-        "compute         vtheta all reduce ave v_vth",
-        "compute         rmax all reduce max v_rxy",
-        "compute         zmax all reduce max z",
-        "thermo_style    custom step atoms ke c_vmean c_vtheta c_rmax c_zmax cpu",
-        f"thermo          {thermo}",
-        "thermo_modify   lost warn norm no",
-        "",
-        f"run             {warmup}",
-    ]
-    lines += [f"run             {steps}"] * repeats
+    lines += ["fix             integr all nve/sphere", *liggghts_deck.sanity_and_runs(thermo, warmup, steps, repeats)]
     return "\n".join(lines) + "\n"
 
 

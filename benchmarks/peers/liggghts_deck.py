@@ -171,23 +171,8 @@ def deck_text(scene: Scene, table: dict, steps: int, warmup: int, repeats: int, 
         f"fix             bladewall all wall/gran {model} mesh n_meshes 1 meshes blade {keys}",
         f"fix             spin all move/mesh mesh blade rotate origin 0. 0. 0. axis 0. 0. {axis_z:g} period {period:.9g}",
         "fix             integr all nve/sphere",
-        "",
-        "# sanity: atom count, mean speed, mean azimuthal speed (> 0: anticlockwise about +z), furthest radius and height",
-        "variable        spd atom sqrt(vx*vx+vy*vy+vz*vz)",
-        "variable        rxy atom sqrt(x*x+y*y)",
-        "variable        vth atom (x*vy-y*vx)/(v_rxy+1e-12)",
-        "compute         vmean all reduce ave v_spd",
-        "compute         vtheta all reduce ave v_vth",
-        "compute         rmax all reduce max v_rxy",
-        "compute         zmax all reduce max z",
-        "thermo_style    custom step atoms ke c_vmean c_vtheta c_rmax c_zmax cpu",
-        f"thermo          {thermo}",
-        "thermo_modify   lost warn norm no",
-        "",
-        f"run             {warmup}",
+        *sanity_and_runs(thermo, warmup, steps, repeats),
     ]
-    for _ in range(repeats):
-        lines.append(f"run             {steps}")
     return "\n".join(lines) + "\n"
 
 
@@ -229,3 +214,25 @@ def main(argv=None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def sanity_and_runs(thermo: int, warmup: int, steps: int, repeats: int) -> list[str]:
+    """The deck's end, LIGGGHTS' and LAMMPS' alike: the sanity thermo columns, an untimed warm-up run
+    and `repeats` timed runs of `steps`."""
+    return [
+        "",
+        "# sanity: atom count, mean speed, mean azimuthal speed (> 0: anticlockwise about +z), furthest radius and height",
+        "variable        spd atom sqrt(vx*vx+vy*vy+vz*vz)",
+        "variable        rxy atom sqrt(x*x+y*y)",
+        "variable        vth atom (x*vy-y*vx)/(v_rxy+1e-12)",
+        "compute         vmean all reduce ave v_spd",
+        "compute         vtheta all reduce ave v_vth",
+        "compute         rmax all reduce max v_rxy",
+        "compute         zmax all reduce max z",
+        "thermo_style    custom step atoms ke c_vmean c_vtheta c_rmax c_zmax cpu",
+        f"thermo          {thermo}",
+        "thermo_modify   lost warn norm no",
+        "",
+        f"run             {warmup}",
+        *[f"run             {steps}"] * repeats,
+    ]
