@@ -1,12 +1,13 @@
 """Field sets kept for the next Simulator of the same shapes.
 
 Taichi compiles a kernel for the very fields it is handed (their objects are the template key), so
-every Simulator with fields of its own compiles every kernel again: 2.5 s with a box blade, 45 s
-with a mesh impeller (measured on the smoke scene, docs/PERFORMANCE.md). A Simulator that is closed
-or garbage-collected gives its fields here instead of freeing them; the next one whose key (the
+every Simulator with fields of its own compiles every kernel again: about 3 s with a box blade,
+about 40 s with a mesh impeller on the smoke scene (benchmarks/compile_time.py, docs/PERFORMANCE.md).
+A Simulator that is closed or garbage-collected gives its fields here instead of freeing them; the next one whose key (the
 Taichi generation, every field shape and dtype, and the flags compiled into the kernels) is the
 same takes them, zeroed, and its kernels are already compiled. At most KEEP sets and KEEP_BYTES
 are kept; the rest are freed when a set is next taken (Taichi frees fields on its own thread only).
+Kept sets are memory the lab's budget for its simulators (lab/scenes.py) does not count.
 """
 from __future__ import annotations
 
