@@ -1,4 +1,5 @@
 """Shared fixtures: the matplotlib figures a test makes, kept so that it can check what they draw."""
+import os
 from pathlib import Path
 
 import pytest
@@ -30,3 +31,16 @@ def drawn_in_module() -> dict:
     """File name -> Figure of every figure saved by the module's tests and fixtures that ask for it."""
     with pytest.MonkeyPatch.context() as monkeypatch:
         yield capture_figures(monkeypatch)
+
+
+def pytest_configure(config):
+    """Under pytest-xdist with no more workers than cores, each worker runs on a core of its own, so
+    a worker's Taichi (numerics.threads = 0: the cores it may use, engine/runtime.py) and the
+    processes it starts do not contend with the other workers' for the same cores."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if not worker.startswith("gw") or not hasattr(os, "sched_setaffinity"):
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    if count <= len(cores):
+        os.sched_setaffinity(0, {cores[int(worker[2:]) % len(cores)]})

@@ -16,10 +16,18 @@ _current: tuple | None = None
 _generation = 0
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity, which taskset and cgroups narrow), else all."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def init(arch: str = "cpu", precision: str = "float32", threads: int = 0) -> int:
-    """Initialise Taichi if these settings differ from the running ones; return the generation."""
+    """Initialise Taichi if these settings differ from the running ones (threads 0: usable_cores());
+    return the generation."""
     global _current, _generation
-    threads = threads or os.cpu_count() or 1
+    threads = threads or usable_cores()
     wanted = (arch, precision, threads, threading.get_ident())  # Taichi makes fields only on its init thread
     if wanted == _current:
         return _generation

@@ -69,7 +69,7 @@ DESCRIPTIONS = {
     "numerics.dt_s": "time step [s]; 0 = from numerics.dt_fraction; when set, at most t_c/8",
     "numerics.precision": f"one of {', '.join(PRECISIONS)}",
     "numerics.arch": f"Taichi backend, one of {', '.join(ARCHES)}",
-    "numerics.threads": "CPU threads; 0 = all cores",
+    "numerics.threads": "CPU threads; 0 = every core this process may use (its CPU affinity)",
     "numerics.skin_m": "Verlet-list skin [m]",
     "numerics.max_neighbours": "neighbour slots per particle; 0 = a packing bound (grown on overflow)",
     "numerics.reorder_every": "re-sort particles by cell every this many list rebuilds; 0 = never",

@@ -116,7 +116,7 @@ class NumericsConfig:
 
     dt_fraction: dt as a fraction of the smallest collision time t_c (at most 1/8).
     dt_s: dt [s] when > 0, overriding dt_fraction (still at most t_c/8).
-    threads: CPU threads (0 = all cores). skin_m: Verlet skin [m]. max_neighbours: slots per
+    threads: CPU threads (0 = every core the process may use). skin_m: Verlet skin [m]. max_neighbours: slots per
     particle (0 = a packing bound). reorder_every: re-sort particles by cell every this many
     neighbour rebuilds (0 = never).
     """
@@ -387,7 +387,7 @@ def validate(c: Config) -> None:
                  f"t_c = {t_c:.4g} s being the collision time of the smallest pair")
     _require(num.precision in PRECISIONS, "numerics.precision", num.precision, f"allowed: {', '.join(PRECISIONS)}")
     _require(num.arch in ARCHES, "numerics.arch", num.arch, f"allowed: {', '.join(ARCHES)}")
-    _require(num.threads >= 0, "numerics.threads", num.threads, "must be >= 0 (0 = all cores)")
+    _require(num.threads >= 0, "numerics.threads", num.threads, "must be >= 0 (0 = every core the process may use)")
     _positive(num, "numerics.", "skin_m")
     _require(num.max_neighbours >= 0, "numerics.max_neighbours", num.max_neighbours, "must be >= 0 (0 = automatic)")
     _require(num.reorder_every >= 0, "numerics.reorder_every", num.reorder_every, "must be >= 0 (0 = never)")
