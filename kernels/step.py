@@ -1,6 +1,7 @@
 """The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
 then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
-small. `step` without its move is a force evaluation, `integrate` the move alone. The per-phase
+small; a serial scene (few particles, one thread) runs many steps a launch (`serial_steps`). `step`
+without its move is a force evaluation, `integrate` the move alone. The per-phase
 profile (Simulator.step with timings) launches the force pass as `profile_pairs`, `profile_walls`
 and `profile_gather`, the same arithmetic in three kernels, so that each is timed apart.
 
@@ -79,6 +80,26 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
         if ti.static(move):
             advance(i, m, s, dt, speed_limit)
+
+
+@ti.kernel
+def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.ndarray(ndim=2), dt: float, spin: float,
+                 speed_limit: float) -> int:
+    """A serial scene's (m.serial) steps, up to trig.shape[0] of them in one launch: trig[k] is the
+    (cosine, sine) of the impeller angle at the k-th. It stops after the step that sets a flag (an
+    error, or REBUILD_DUE) and returns the steps done. Each step is `step`'s arithmetic, loop for loop."""
+    done = 0
+    ti.loop_config(serialize=True)
+    for k in range(trig.shape[0]):
+        for i in range(s.x.shape[0]):
+            _pairs_of(i, m, s, cur, dt)
+        for i in range(s.x.shape[0]):
+            _finish_forces(i, m, s, dt, spin, trig[k, 0], trig[k, 1])
+            advance(i, m, s, dt, speed_limit)
+        done += 1
+        if s.status[st.FLAGS] != 0:
+            break
+    return done
 
 
 @ti.kernel

@@ -55,3 +55,23 @@ def test_the_profile_steps_the_same_trajectory():
     assert set(timings) == {"pairs", "walls", "integrate", "neighbours"}
     for name in ("x", "v", "omega"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes()
+
+
+def test_a_guard_stops_a_batch_of_serial_steps_on_the_step_it_trips():
+    """A serial scene runs many steps a launch (Simulator.SERIAL_BATCH); the launch ends on the step
+    whose guard trips, so the stop names the same step, with the same diagnosis, as the thread pool's
+    one launch a step. Two spheres 3 mm apart close at 40 m/s (k = 1000 N/m): the overlap guard."""
+    from mixerlab import SimulationError
+
+    r = 0.00075
+    scene = Scene.from_arrays([[0, 0, 0.01], [2 * r + 3e-3, 0, 0.01]], velocities=[[20.0, 0, 0], [-20.0, 0, 0]],
+                              radii=r, floor=False, gravity=(0, 0, 0), speed_limit=100.0)
+    stops = []
+    for threads in (1, 2):
+        sim = Simulator(scene, threads=threads)
+        assert sim.serial == (threads == 1)
+        with pytest.raises(SimulationError, match="overlap guard") as stop:
+            sim.step(500)
+        stops.append((sim.steps, sim.frame().x.tobytes(), str(stop.value)))
+    assert stops[0] == stops[1]
+    assert 5 < stops[0][0] < 500 and f"(step {stops[0][0]})" in stops[0][2]

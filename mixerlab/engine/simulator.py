@@ -37,6 +37,9 @@ from mixerlab.model.scene import Scene
 # pool: a serial loop of the step kernel runs ~1.4x slower (measured). With IEEE arithmetic
 # (runtime.py) both compile to the same results, bit for bit (tests/test_determinism.py).
 SERIAL_BELOW = 1500
+# A serial scene runs up to this many steps in one launch (kernels_step.serial_steps): the launch
+# itself (Taichi's argument handling in Python) costs more than a 600-particle step's work.
+SERIAL_BATCH = 2048
 
 
 class _PhaseClock:
@@ -320,30 +323,61 @@ class Simulator(Readout):
         """
         if runtime.generation() != self._generation:
             raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
-        md, s, c = self.model, self.state, self.control
         clock = _PhaseClock(timings)
         speed_limit = self.speed_limit()
         start = time.perf_counter()
-        for _ in range(n):
-            if timings is None:
-                kernels_step.step(md, s, self.list_buffer, *self.impeller_args(), speed_limit, True)
-            else:
-                self._profiled_force_pass(clock)
-                kernels_step.integrate(md, s, self.dt, speed_limit)
-            c.angle += c.spin * self.dt
-            self.steps += 1
-            self.t = self.steps * self.dt
-            flags = s.status[st.FLAGS]
-            clock.lap("integrate")
-            if flags & st.ERRORS:
-                raise SimulationError(diagnose(self._readback(), speed_limit))
-            if flags & st.REBUILD_DUE:
-                s.status[st.FLAGS] = flags & ~st.REBUILD_DUE
-                self.rebuild_lists()
-                clock.lap("neighbours")
+        if self.serial and timings is None:
+            self._serial_steps(n, speed_limit)
+        else:
+            for _ in range(n):
+                self._one_step(speed_limit, timings, clock)
         ti.sync()
         self._wall_seconds += time.perf_counter() - start
         self._wall_steps += n
+
+    def _one_step(self, speed_limit: float, timings: dict | None, clock: _PhaseClock) -> None:
+        """One launch of the step kernel (or, with `timings`, of its phases), then the flags."""
+        if timings is None:
+            kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), speed_limit, True)
+        else:
+            self._profiled_force_pass(clock)
+            kernels_step.integrate(self.model, self.state, self.dt, speed_limit)
+        self.control.angle += self.control.spin * self.dt
+        self._count_steps(1, speed_limit, clock)
+
+    def _serial_steps(self, n: int, speed_limit: float) -> None:
+        """n steps of a serial scene, up to SERIAL_BATCH a launch (kernels_step.serial_steps), each
+        launch ending early at a flag: the same steps, angles and flags as n launches of `step`."""
+        c, clock = self.control, _PhaseClock(None)
+        while n > 0:
+            k = min(n, SERIAL_BATCH)
+            angles = [c.angle]
+            for _ in range(k):
+                angles.append(angles[-1] + c.spin * self.dt)
+            trig = np.array([(math.cos(a), math.sin(a)) for a in angles[:k]], dtype=self._np_fp)
+            done = 0
+            while done < k:
+                ran = kernels_step.serial_steps(self.model, self.state, self.list_buffer, trig[done:], self.dt, c.spin,
+                                                speed_limit)
+                done += ran
+                c.angle = angles[done]
+                self._count_steps(ran, speed_limit, clock)
+            n -= k
+
+    def _count_steps(self, ran: int, speed_limit: float, clock: _PhaseClock) -> None:
+        """After `ran` steps: the step count and time, then the flags: an error raises SimulationError
+        with its diagnosis, REBUILD_DUE rebuilds the lists."""
+        s = self.state
+        self.steps += ran
+        self.t = self.steps * self.dt
+        flags = s.status[st.FLAGS]
+        clock.lap("integrate")
+        if flags & st.ERRORS:
+            raise SimulationError(diagnose(self._readback(), speed_limit))
+        if flags & st.REBUILD_DUE:
+            s.status[st.FLAGS] = flags & ~st.REBUILD_DUE
+            self.rebuild_lists()
+            clock.lap("neighbours")
 
     def _readback(self) -> Readback:
         """The state a diagnosis reads (engine/diagnosis.py), as numpy."""
