@@ -10,6 +10,7 @@ clock stop) and the time per phase. Every repeat restarts from the state saved a
 so each times the same stretch of the same run and the spread is the machine's noise.
 
     python benchmarks/throughput.py [--particles 35000] [--steps 400] [--repeats 5] [--threads 1 2]
+        [--variants ...] [--renumber]
 """
 from __future__ import annotations
 
@@ -89,13 +90,19 @@ def field_bytes(sim: Simulator) -> int:
     return total
 
 
-def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, repeats: int, arch: str = "cpu") -> dict:
+def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, repeats: int, arch: str = "cpu",
+            renumber: bool = False) -> dict:
+    """With `renumber`, the loaded bed is re-sorted by the running code's Simulator._reorder key first
+    (the cache holds it in the order it was settled in, kept until the first re-sort of the run)."""
     sim = Simulator(scene, arch=arch, threads=threads)
     arrays, meta = state
     if not scene.friction:
         arrays = dict(arrays, xi=np.zeros((2, 1, 1, 3), arrays["xi"].dtype),
                       xi_wall=np.zeros((1, 1, 3), arrays["xi_wall"].dtype))
     sim.load_state(arrays, dict(meta, rpm=100.0))
+    if renumber:
+        sim._reorder()
+        sim.rebuild_lists()
     start = time.perf_counter()
     sim.step(1)
     ti.sync()
@@ -129,6 +136,7 @@ def main(argv=None) -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--settle-s", type=float, default=0.4)
     ap.add_argument("--variants", nargs="+", default=None, help="subset of scene variants")
+    ap.add_argument("--renumber", action="store_true", help="re-sort the cached bed by the running code's key first")
     args = ap.parse_args(argv)
     scene = bench_scene(args.particles)
     state = settled_state(scene, args.settle_s, max(args.threads))
@@ -142,7 +150,7 @@ def main(argv=None) -> None:
         for name, variant in variants(scene).items():
             if args.variants and name not in args.variants:
                 continue
-            r = measure(variant, state, threads, args.steps, args.repeats)
+            r = measure(variant, state, threads, args.steps, args.repeats, renumber=args.renumber)
             phases = ", ".join(f"{k} {100 * v:.0f}%" for k, v in sorted(r["phases"].items(), key=lambda kv: -kv[1]))
             print(f"{threads:>7} {name:<19} {r['first_call_s']:>12.2f} {r['median'] / 1e6:>11.2f} "
                   f"{r['min'] / 1e6:>6.2f}-{r['max'] / 1e6:<6.2f} {r['contacts_per_particle']:>8.2f} "
