@@ -21,6 +21,7 @@ from mixerlab.model.budget import MAX_CELLS, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
 from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces
+from mixerlab.engine.phase_clock import PhaseClock
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
 from mixerlab.kernels import neighbours, walls
@@ -40,22 +41,6 @@ SERIAL_BELOW = 1500
 # A serial scene runs up to this many steps in one launch (kernels_step.serial_steps): the launch
 # itself (Taichi's argument handling in Python) costs more than a 600-particle step's work.
 SERIAL_BATCH = 2048
-
-
-class _PhaseClock:
-    """Adds synchronised wall time per phase into a dict; does nothing without one."""
-
-    def __init__(self, timings: dict | None):
-        self.timings = timings
-        self.last = time.perf_counter()
-
-    def lap(self, phase: str) -> None:
-        if self.timings is None:
-            return
-        ti.sync()
-        now = time.perf_counter()
-        self.timings[phase] = self.timings.get(phase, 0.0) + now - self.last
-        self.last = now
 
 
 class Simulator(Readout):
@@ -295,7 +280,7 @@ class Simulator(Readout):
         """Particle-particle and wall forces and torques into state.force / state.torque."""
         kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), 0.0, False)
 
-    def _profiled_force_pass(self, clock: _PhaseClock) -> None:
+    def _profiled_force_pass(self, clock: PhaseClock) -> None:
         """_force_pass as three launches, timed apart: the first pass, the walls, the reverse pairs."""
         md, s = self.model, self.state
         dt, spin, cos_a, sin_a = self.impeller_args()
@@ -323,7 +308,7 @@ class Simulator(Readout):
         """
         if runtime.generation() != self._generation:
             raise SimulationError("Taichi was re-initialised with other settings since this Simulator was built: build it again")
-        clock = _PhaseClock(timings)
+        clock = PhaseClock(timings)
         speed_limit = self.speed_limit()
         start = time.perf_counter()
         if self.serial and timings is None:
@@ -335,7 +320,7 @@ class Simulator(Readout):
         self._wall_seconds += time.perf_counter() - start
         self._wall_steps += n
 
-    def _one_step(self, speed_limit: float, timings: dict | None, clock: _PhaseClock) -> None:
+    def _one_step(self, speed_limit: float, timings: dict | None, clock: PhaseClock) -> None:
         """One launch of the step kernel (or, with `timings`, of its phases), then the flags."""
         if timings is None:
             kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), speed_limit, True)
@@ -348,7 +333,7 @@ class Simulator(Readout):
     def _serial_steps(self, n: int, speed_limit: float) -> None:
         """n steps of a serial scene, up to SERIAL_BATCH a launch (kernels_step.serial_steps), each
         launch ending early at a flag: the same steps, angles and flags as n launches of `step`."""
-        c, clock = self.control, _PhaseClock(None)
+        c, clock = self.control, PhaseClock(None)
         while n > 0:
             k = min(n, SERIAL_BATCH)
             angles = [c.angle]
@@ -364,7 +349,7 @@ class Simulator(Readout):
                 self._count_steps(ran, speed_limit, clock)
             n -= k
 
-    def _count_steps(self, ran: int, speed_limit: float, clock: _PhaseClock) -> None:
+    def _count_steps(self, ran: int, speed_limit: float, clock: PhaseClock) -> None:
         """After `ran` steps: the step count and time, then the flags: an error raises SimulationError
         with its diagnosis, REBUILD_DUE rebuilds the lists."""
         s = self.state
