@@ -137,7 +137,7 @@ def main(argv=None) -> None:
             timed(lambda: walls_only(md, s, dt, spin, cos_a, sin_a), args.launches, args.repeats, clock),
             timed(lambda: kernels_step.integrate(md, s, 0.0, limit), args.launches, args.repeats, clock),
         ]
-        sim._force_pass()
+        sim.forces()  # the contacts of this state (forces() steps no time)
         contacts = 2 * sim.diagnostics()["contacts"] / law.n  # touching partners a particle, at this state
         rows += [timed(lambda: sim.step(1), args.launches, args.repeats, clock),
                  timed(sim.rebuild_lists, max(5, args.launches // 10), args.repeats, clock)]

@@ -46,7 +46,7 @@ def pytest_configure(config):
         return
     cores = sorted(CORES)
     if count <= len(cores):
-        os.sched_setaffinity(0, {cores[int(worker[2:]) % len(cores)]})
+        os.sched_setaffinity(0, {cores[int(worker[2:])]})
 
 
 @pytest.fixture(scope="module", autouse=True)

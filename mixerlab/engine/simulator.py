@@ -311,7 +311,7 @@ class Simulator(Readout):
         clock = PhaseClock(timings)
         speed_limit = self.speed_limit()
         start = time.perf_counter()
-        if self.serial and timings is None:
+        if self.serial and timings is None and n > 1:  # one step (a ramp's) is cheaper as one plain launch
             self._serial_steps(n, speed_limit)
         else:
             for _ in range(n):
