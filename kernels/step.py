@@ -1,7 +1,8 @@
 """The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
 then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
-small; a serial scene (few particles, one thread) runs many steps a launch (`serial_steps`). `step`
-without its move is a force evaluation, `integrate` the move alone. The per-phase
+small; a serial scene (few particles, one thread) runs many steps a launch (`serial_steps`). Either
+kernel with `move` = 0 is a force evaluation (a runtime argument, so that a scene compiles one step
+kernel, not a moving and a probing one), `integrate` the move alone. The per-phase
 profile (Simulator.step with timings) launches the force pass as `profile_pairs`, `profile_walls`
 and `profile_gather`, the same arithmetic in three kernels, so that each is timed apart.
 
@@ -69,8 +70,8 @@ def _record(i, m: ti.template(), s: ti.template(), worst):
 
 @ti.kernel
 def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, cos_a: float, sin_a: float,
-         speed_limit: float, move: ti.template()):
-    """One time step: forces at the current state, then (with `move`) the move. Without it, only
+         speed_limit: float, move: int):
+    """One time step: forces at the current state, then (with `move` != 0) the move. Without it, only
     the forces and torques (the tangential springs advance as in a step)."""
     ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
@@ -78,16 +79,17 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
     ti.loop_config(serialize=m.serial)
     for i in range(s.x.shape[0]):
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
-        if ti.static(move):
+        if move != 0:
             advance(i, m, s, dt, speed_limit)
 
 
 @ti.kernel
 def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.ndarray(ndim=2), dt: float, spin: float,
-                 speed_limit: float) -> int:
+                 speed_limit: float, move: int) -> int:
     """A serial scene's (m.serial) steps, up to trig.shape[0] of them in one launch: trig[k] is the
     (cosine, sine) of the impeller angle at the k-th. It stops after the step that sets a flag (an
-    error, or REBUILD_DUE) and returns the steps done. Each step is `step`'s arithmetic, loop for loop."""
+    error, or REBUILD_DUE) and returns the steps done. Each step is `step`'s arithmetic, loop for loop,
+    `move` included."""
     done = 0
     ti.loop_config(serialize=True)
     for k in range(trig.shape[0]):
@@ -95,7 +97,8 @@ def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.nd
             _pairs_of(i, m, s, cur, dt)
         for i in range(s.x.shape[0]):
             _finish_forces(i, m, s, dt, spin, trig[k, 0], trig[k, 1])
-            advance(i, m, s, dt, speed_limit)
+            if move != 0:
+                advance(i, m, s, dt, speed_limit)
         done += 1
         if s.status[st.FLAGS] != 0:
             break

@@ -277,8 +277,14 @@ class Simulator(Readout):
         return self.dt, c.spin, math.cos(c.angle), math.sin(c.angle)
 
     def _force_pass(self) -> None:
-        """Particle-particle and wall forces and torques into state.force / state.torque."""
-        kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), 0.0, False)
+        """Particle-particle and wall forces and torques into state.force / state.torque, by the
+        kernel that steps this scene (run with move = 0), so that no other one is compiled."""
+        dt, spin, cos_a, sin_a = self.impeller_args()
+        if self.serial:
+            trig = np.array([(cos_a, sin_a)], dtype=self._np_fp)
+            kernels_step.serial_steps(self.model, self.state, self.list_buffer, trig, dt, spin, 0.0, 0)
+        else:
+            kernels_step.step(self.model, self.state, self.list_buffer, dt, spin, cos_a, sin_a, 0.0, 0)
 
     def _profiled_force_pass(self, clock: PhaseClock) -> None:
         """_force_pass as three launches, timed apart: the first pass, the walls, the reverse pairs."""
@@ -311,7 +317,7 @@ class Simulator(Readout):
         clock = PhaseClock(timings)
         speed_limit = self.speed_limit()
         start = time.perf_counter()
-        if self.serial and timings is None and n > 1:  # one step (a ramp's) is cheaper as one plain launch
+        if self.serial and timings is None:  # a ramp's single steps too: one step kernel to compile, not two
             self._serial_steps(n, speed_limit)
         else:
             for _ in range(n):
@@ -323,7 +329,7 @@ class Simulator(Readout):
     def _one_step(self, speed_limit: float, timings: dict | None, clock: PhaseClock) -> None:
         """One launch of the step kernel (or, with `timings`, of its phases), then the flags."""
         if timings is None:
-            kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), speed_limit, True)
+            kernels_step.step(self.model, self.state, self.list_buffer, *self.impeller_args(), speed_limit, 1)
         else:
             self._profiled_force_pass(clock)
             kernels_step.integrate(self.model, self.state, self.dt, speed_limit)
@@ -343,7 +349,7 @@ class Simulator(Readout):
             done = 0
             while done < k:
                 ran = kernels_step.serial_steps(self.model, self.state, self.list_buffer, trig[done:], self.dt, c.spin,
-                                                speed_limit)
+                                                speed_limit, 1)
                 done += ran
                 c.angle = angles[done]
                 self._count_steps(ran, speed_limit, clock)
