@@ -53,6 +53,9 @@ class Page:
             self.server.stop()
             raise _in_use(host, port)
         self.server.scene.set_up_direction("+z")
+        # nothing here casts a shadow, yet the default lights' shadow maps are drawn every frame: a
+        # software-rendered page (a school laptop without WebGL on its GPU) drew 1.5 frames/s with them, 4 without
+        self.server.scene.configure_default_lights(cast_shadow=False)
         self.classroom = classroom or Classroom()
         self.gate = ClientGate(self.server, may_control=self.is_teacher)
         self.server.on_client_connect(self._admit)

@@ -6,6 +6,7 @@ reason, when /usr/bin/chromium or playwright is missing.
 """
 from __future__ import annotations
 
+import base64
 import io
 import math
 import socket
@@ -145,6 +146,14 @@ CHART = """() => {
 STROKES = {"quadrants": (230, 57, 70), "annuli": (69, 123, 157)}  # app.server's series colours
 
 
+def chart_pixels(page) -> np.ndarray:
+    """The mixing chart's own pixels (RGB floats), read from its canvas: what uPlot drew, without
+    waiting for a composited frame (an element screenshot of a software-rendered page took 10-40 s)."""
+    url = page.evaluate("() => document.querySelector('.uplot-container canvas').toDataURL('image/png')")
+    png = base64.b64decode(url.split(",", 1)[1])
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float)
+
+
 def test_mixing_chart_draws_both_curves_after_a_rebuild_and_a_recolour(lab, page):
     ctrl, server = lab.controller, lab.server
     ctrl.set_impeller("blade")
@@ -195,8 +204,7 @@ def test_mixing_chart_draws_both_curves_after_a_rebuild_and_a_recolour(lab, page
         assert None not in values, (name, values)
         assert max(values[len(values) // 2:]) > values[0] + 5.0, (name, values)  # mixing rises after the recolour
 
-    png = page.locator(".uplot-container canvas").first.screenshot()
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float)
+    img = chart_pixels(page)
     for name, rgb in STROKES.items():
         drawn = int((np.linalg.norm(img - np.array(rgb, float), axis=-1) < 40).sum())
         assert drawn > 150, f"{name}: only {drawn} pixels of its line colour in the chart"

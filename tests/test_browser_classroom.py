@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.test_browser import CHROMIUM, FLAGS, SMOKE, STROKES, control, free_port, particle_pixels
+from tests.test_browser import CHROMIUM, FLAGS, SMOKE, STROKES, chart_pixels, control, free_port, particle_pixels
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 Image = pytest.importorskip("PIL.Image", reason="Pillow is needed to read the screenshot")
@@ -30,13 +30,13 @@ def room():
 
     out = io.StringIO()
     lab = serve(SMOKE, port=free_port(), overrides=["protocol.settle_s=0.01"], bed_cache=None, block=False,
-                wait_ready=120, out=out, classroom=Classroom(TOKEN))
+                wait_ready=120, out=out, classroom=Classroom(TOKEN), publish_hz=4.0)  # three software-rendered pages
     teacher_url = next(line.strip() for line in out.getvalue().splitlines() if TOKEN in line)
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
         pages = {}
         for name, url in (("teacher", teacher_url), ("student 1", lab.url), ("student 2", lab.url)):
-            page = browser.new_context(viewport={"width": 1000, "height": 700}).new_page()
+            page = browser.new_context(viewport={"width": 900, "height": 620}).new_page()
             page.set_default_timeout(120_000)  # three pages of software WebGL on two cores
             page.goto(url)
             page.wait_for_function("() => [...document.querySelectorAll('canvas')].some((c) => c.width > 100)")
@@ -92,8 +92,7 @@ def test_every_page_draws_the_particles_and_the_chart_lines(room):
     for name, page in pages.items():
         coloured, _ = particle_pixels(page.screenshot())
         assert coloured > 2000, f"{name}: only {coloured} particle-coloured pixels"
-        png = page.locator(".uplot-container canvas").first.screenshot()
-        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), float)
+        img = chart_pixels(page)
         for series, rgb in STROKES.items():
             drawn = int((np.linalg.norm(img - np.array(rgb, float), axis=-1) < 40).sum())
             assert drawn > 100, f"{name}: only {drawn} pixels of the {series} line in the chart"
