@@ -2,5 +2,5 @@
 
 `app.server.LabServer` draws what the controller publishes and sends the page's controls to it;
 `app.meshes` builds the drawn shell and impeller from the geometry the physics uses. The app never
-launches a kernel (DESIGN.md sections 2 and 5).
+launches a kernel, and imports only `mixerlab.lab` (docs/ARCHITECTURE.md; `tests/test_layers.py` checks it).
 """
