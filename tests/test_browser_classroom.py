@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.test_browser import CHROMIUM, FLAGS, SMOKE, STROKES, chart_pixels, control, free_port, particle_pixels
+from tests.test_browser import CHROMIUM, FLAGS, SMOKE, STROKES, chart_pixels, free_port, particle_pixels
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 Image = pytest.importorskip("PIL.Image", reason="Pillow is needed to read the screenshot")
@@ -46,9 +46,21 @@ def room():
     lab.close()
 
 
-def click_rpm(page, fraction: float) -> None:
-    """Click the rpm slider's track at `fraction` of its length (0..300 rpm)."""
-    box = control(page, "Speed (rpm)").locator(".mantine-Slider-track").bounding_box()
+BOX = """(what) => {
+  const label = [...document.querySelectorAll('label')].find((l) => l.textContent.includes('Speed (rpm)'));
+  const el = what === 'rpm' ? document.getElementById(label.htmlFor).querySelector('.mantine-Slider-track')
+    : [...document.querySelectorAll('button')].find((b) => b.textContent.trim() === 'Pause');
+  const r = el.getBoundingClientRect();
+  return {x: r.x, y: r.y, width: r.width, height: r.height};
+}"""
+
+
+def click(page, what: str, fraction: float = 0.5) -> None:
+    """Click the rpm slider's track at `fraction` of its length (0..300 rpm), or the Pause button, as a
+    user's mouse would: the box read in one round trip, without playwright's actionability waits
+    (each waits for animation frames, about a second apiece on three software-rendered pages). The
+    box is read just before its click: the page's read-only notice moves the panel."""
+    box = page.evaluate(BOX, what)
     page.mouse.click(box["x"] + fraction * box["width"], box["y"] + 0.5 * box["height"])
 
 
@@ -70,17 +82,17 @@ def test_students_cannot_move_the_controls_and_the_teacher_can(room):
     start = ctrl.latest().status["target_rpm"]
     for name in ("student 1", "student 2"):
         refused = len(lab.server.gate.refused)
-        click_rpm(pages[name], 0.9)
-        pages[name].get_by_role("button", name="Pause").click()
+        click(pages[name], "rpm", 0.9)
+        click(pages[name], "pause")
         deadline = time.monotonic() + 30
         while len(lab.server.gate.refused) < refused + 2:
-            assert time.monotonic() < deadline, "the student's clicks never reached the server"
+            assert time.monotonic() < deadline, f"the student's clicks never reached the server: {lab.server.gate.refused}"
             pages[name].wait_for_timeout(200)
         pages[name].get_by_text("read-only", exact=False).first.wait_for(timeout=30_000)  # told, on that page
     pages["teacher"].wait_for_timeout(1000)
     status = ctrl.latest().status
     assert status["target_rpm"] == start and status["phase"] == "running" and not ctrl.pending()
-    click_rpm(pages["teacher"], 0.2)  # the teacher's click: 60 rpm
+    click(pages["teacher"], "rpm", 0.2)  # the teacher's click: 60 rpm
     snap = ctrl.wait_for(lambda s: s.status["target_rpm"] != start, 30)
     assert 45 <= snap.status["target_rpm"] <= 75
 

@@ -37,8 +37,12 @@ def init(arch: str = "cpu", precision: str = "float32", threads: int = 0) -> int
     # assume no inf/NaN, so a result depends on how a loop was optimised (a serialised loop gave
     # other last bits than the thread pool) and the NaN/inf guards are not sure to survive.
     # Measured cost: about 5 % of a step.
+    # Taichi's control-flow-graph passes (cfg_optimization) are off: LLVM's own passes do that work
+    # again, and without them a mesh Simulator of the smoke scene builds in 16 s instead of 47-52 s
+    # cold, a box one in 13.6 s instead of 15.2, at the same step rate within noise and with the
+    # same bits (docs/PERFORMANCE.md, "Compile time", 2026-12-22).
     ti.init(arch=ti_arch, default_fp=fp, default_ip=ti.i32, cpu_max_num_threads=threads,
-            log_level=ti.WARN, offline_cache=True, fast_math=False)
+            log_level=ti.WARN, offline_cache=True, fast_math=False, cfg_optimization=False)
     got = ti.lang.impl.current_cfg().arch
     if got != ti_arch and not (arch == "cpu" and got in (ti.x64, ti.arm64)):
         _current = None
