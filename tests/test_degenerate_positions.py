@@ -14,8 +14,13 @@ def test_degenerate_positions_run_cleanly():
     (above it, and in line with it beyond the tip): no NaN, nothing escapes, overlaps stay small."""
     blade = Blade(arms=2, tip_radius=0.012, height=0.004, thickness=0.002)
     shell = Shell(0.015, 0.03)
-    probe = Scene.from_arrays([[0, 0, 0.01]], radii=R, shell=shell, impeller=blade)
-    cell = Simulator(probe).cell
+    # a probe of as many particles (in a row, apart) for the cell size; closed, it leaves the run its
+    # fields of the same shapes, so the run's Simulator compiles nothing again (engine/pool.py)
+    probe = Scene.from_arrays([[-0.012 + 0.002 * k, 0.002, 0.01] for k in range(12)], radii=R, shell=shell,
+                              impeller=blade)
+    sim = Simulator(probe)
+    cell = sim.cell
+    sim.close()
     lo = probe.domain()[0]
     on_faces = lo + cell * np.array([[8, 8, 4], [9, 8, 4], [8, 9, 4], [8, 8, 5], [10, 10, 5], [11, 10, 5]], float)
     on_axis = [[0.0, 0.0, 0.0048 + R], [0.0, 0.0, 0.008], [0.0, 0.0, 0.0096]]
