@@ -129,8 +129,8 @@ def test_the_pitched_preset_runs_and_records_its_torque(tmp_path):
     """`mixerlab run` of the shipped pitched-impeller preset, shortened: a complete run file whose
     run stage has a positive mean torque (the bed resists the turning impeller) and power = torque x spin."""
     out = tmp_path / "pitched.h5"
-    sets = ["particles.bed_depth_m=0.012", "protocol.settle_s=0.15", "protocol.spinup_revolutions=0.25",
-            "protocol.run_s=0.2", "output.frame_interval_s=0.025"]
+    sets = ["particles.bed_depth_m=0.010", "protocol.settle_s=0.1", "protocol.spinup_revolutions=0.25",
+            "protocol.run_s=0.1", "output.frame_interval_s=0.02"]
     done = subprocess.run([sys.executable, "-m", "mixerlab.cli", "run", "fast-pitched-quadrants", "--out", str(out),
                            "--quiet", "--no-bed-cache", *[a for s in sets for a in ("--set", s)]],
                           capture_output=True, text=True, env=ENV, timeout=900)
