@@ -59,7 +59,8 @@ def click(page, what: str, fraction: float = 0.5) -> None:
     """Click the rpm slider's track at `fraction` of its length (0..300 rpm), or the Pause button, as a
     user's mouse would: the box read in one round trip, without playwright's actionability waits
     (each waits for animation frames, about a second apiece on three software-rendered pages). The
-    box is read just before its click: the page's read-only notice moves the panel."""
+    box is read just before its click: with both boxes read up front, the Pause click after the
+    slider's missed its button (the page's layout changes after a refused click)."""
     box = page.evaluate(BOX, what)
     page.mouse.click(box["x"] + fraction * box["width"], box["y"] + 0.5 * box["height"])
 
