@@ -53,8 +53,8 @@ class Page:
             self.server.stop()
             raise _in_use(host, port)
         self.server.scene.set_up_direction("+z")
-        # nothing here casts a shadow, yet the default lights' shadow maps are drawn every frame: a
-        # software-rendered page (a school laptop without WebGL on its GPU) drew 1.5 frames/s with them, 4 without
+        # nothing here casts a shadow, yet the default lights would draw shadow maps every frame, a cost
+        # a software-rendered page (a school laptop without WebGL on its GPU) pays in frame rate
         self.server.scene.configure_default_lights(cast_shadow=False)
         self.classroom = classroom or Classroom()
         self.gate = ClientGate(self.server, may_control=self.is_teacher)
