@@ -65,6 +65,15 @@ def click(page, what: str, fraction: float = 0.5) -> None:
     page.mouse.click(box["x"] + fraction * box["width"], box["y"] + 0.5 * box["height"])
 
 
+WATCH = """() => {
+  window.toldReadOnly = false;
+  new MutationObserver((changes) => {
+    if (changes.some((c) => [...c.addedNodes].some((n) => (n.textContent || '').includes('read-only'))))
+      window.toldReadOnly = true;
+  }).observe(document.body, {childList: true, subtree: true});
+}"""
+
+
 def keep(page, name: str) -> None:
     folder = os.environ.get("MIXERLAB_SCREENSHOTS")
     if folder:
@@ -83,13 +92,14 @@ def test_students_cannot_move_the_controls_and_the_teacher_can(room):
     start = ctrl.latest().status["target_rpm"]
     for name in ("student 1", "student 2"):
         refused = len(lab.server.gate.refused)
+        pages[name].evaluate(WATCH)  # the refusal's notification closes after 6 s: note it when it comes
         click(pages[name], "rpm", 0.9)
         click(pages[name], "pause")
         deadline = time.monotonic() + 30
         while len(lab.server.gate.refused) < refused + 2:
             assert time.monotonic() < deadline, f"the student's clicks never reached the server: {lab.server.gate.refused}"
             pages[name].wait_for_timeout(200)
-        pages[name].get_by_text("read-only", exact=False).first.wait_for(timeout=30_000)  # told, on that page
+        pages[name].wait_for_function("() => window.toldReadOnly", timeout=30_000)  # told, on that page
     pages["teacher"].wait_for_timeout(1000)
     status = ctrl.latest().status
     assert status["target_rpm"] == start and status["phase"] == "running" and not ctrl.pending()
