@@ -4,6 +4,7 @@ every page draws the chart's lines. With MIXERLAB_SCREENSHOTS=DIR the pages' scr
 in DIR (docs/classroom/ holds the ones docs/CLASSROOM.md shows)."""
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import time
@@ -46,23 +47,46 @@ def room():
     lab.close()
 
 
-BOX = """(what) => {
+POINT = """([what, fraction]) => {
   const label = [...document.querySelectorAll('label')].find((l) => l.textContent.includes('Speed (rpm)'));
-  const el = what === 'rpm' ? document.getElementById(label.htmlFor).querySelector('.mantine-Slider-track')
+  const owner = what === 'rpm' ? document.getElementById(label.htmlFor)
     : [...document.querySelectorAll('button')].find((b) => b.textContent.trim() === 'Pause');
+  const el = what === 'rpm' ? owner.querySelector('.mantine-Slider-track') : owner;
+  el.scrollIntoView({block: 'center'});
   const r = el.getBoundingClientRect();
-  return {x: r.x, y: r.y, width: r.width, height: r.height};
+  const x = r.x + fraction * r.width, y = r.y + 0.5 * r.height;
+  return owner.contains(document.elementFromPoint(x, y)) ? {x, y} : null;
 }"""
 
 
 def click(page, what: str, fraction: float = 0.5) -> None:
     """Click the rpm slider's track at `fraction` of its length (0..300 rpm), or the Pause button, as a
-    user's mouse would: the box read in one round trip, without playwright's actionability waits
-    (each waits for animation frames, about a second apiece on three software-rendered pages). The
-    box is read just before its click: with both boxes read up front, the Pause click after the
-    slider's missed its button (the page's layout changes after a refused click)."""
-    box = page.evaluate(BOX, what)
-    page.mouse.click(box["x"] + fraction * box["width"], box["y"] + 0.5 * box["height"])
+    user's mouse would, at a point the page's hit test gives to that control. The point is read in
+    one round trip, without playwright's actionability waits (each waits for animation frames,
+    about a second apiece on three software-rendered pages); so the layout may still move before the
+    click lands (in CI a student's slider click once landed on "Recolour now"), and callers check
+    on the server what the click did."""
+    for _ in range(40):
+        point = page.evaluate(POINT, [what, fraction])
+        if point is not None:
+            page.mouse.click(point["x"], point["y"])
+            return
+        page.wait_for_timeout(250)
+    raise AssertionError(f"no point of the {what} control was on top in 10 s")
+
+
+def refused(lab, page, what: str, name: str, fraction: float = 0.5) -> None:
+    """Click `what` on a student's page until the server has refused a change of the control `name`
+    (up to three clicks, 10 s each)."""
+    for _ in range(3):
+        seen = len(lab.server.gate.refused)
+        click(page, what, fraction)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            if any(why.startswith(f"{name}: ") for _, why in lab.server.gate.refused[seen:]):
+                return
+            page.wait_for_timeout(200)
+    raise AssertionError(f"three clicks on {what} never reached the server as {name}: {lab.server.gate.refused}")
 
 
 WATCH = """() => {
@@ -91,20 +115,20 @@ def test_students_cannot_move_the_controls_and_the_teacher_can(room):
     assert len(lab.server.server.get_clients()) == 3
     start = ctrl.latest().status["target_rpm"]
     for name in ("student 1", "student 2"):
-        refused = len(lab.server.gate.refused)
         pages[name].evaluate(WATCH)  # the refusal's notification closes after 6 s: note it when it comes
-        click(pages[name], "rpm", 0.9)
-        click(pages[name], "pause")
-        deadline = time.monotonic() + 30
-        while len(lab.server.gate.refused) < refused + 2:
-            assert time.monotonic() < deadline, f"the student's clicks never reached the server: {lab.server.gate.refused}"
-            pages[name].wait_for_timeout(200)
+        refused(lab, pages[name], "rpm", "rpm", 0.9)
+        refused(lab, pages[name], "pause", "Pause")
         pages[name].wait_for_function("() => window.toldReadOnly", timeout=30_000)  # told, on that page
     pages["teacher"].wait_for_timeout(1000)
     status = ctrl.latest().status
     assert status["target_rpm"] == start and status["phase"] == "running" and not ctrl.pending()
-    click(pages["teacher"], "rpm", 0.2)  # the teacher's click: 60 rpm
-    snap = ctrl.wait_for(lambda s: s.status["target_rpm"] != start, 30)
+    for _ in range(3):  # the teacher's click: 60 rpm (a click the layout moved away from the slider again)
+        click(pages["teacher"], "rpm", 0.2)
+        with contextlib.suppress(TimeoutError):
+            snap = ctrl.wait_for(lambda s: s.status["target_rpm"] != start, 10)
+            break
+    else:
+        raise AssertionError(f"three teacher's clicks left the rpm at {start}")
     assert 45 <= snap.status["target_rpm"] <= 75
 
 
