@@ -41,15 +41,15 @@ from mixerlab.kernels.walls import wall_sum
 
 @ti.kernel
 def pairs_only(m: ti.template(), s: ti.template(), cur: int, dt: float):
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         f, c, worst, touching = pair_sum(i, m, s, cur, dt)
         s.force[i] = f
         s.torque[i] = c
 
 
 @ti.kernel
-def reverse_only(s: ti.template()):
-    for i in range(s.x.shape[0]):
+def reverse_only(m: ti.template(), s: ti.template()):
+    for i in range(m.count[None]):
         f, c = reverse_sum(i, s)
         s.force[i] += f
         s.torque[i] += c
@@ -57,7 +57,7 @@ def reverse_only(s: ti.template()):
 
 @ti.kernel
 def walls_only(m: ti.template(), s: ti.template(), dt: float, spin: float, cos_a: float, sin_a: float):
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         f, t, worst, power, moment = wall_sum(i, m, s, dt, spin, cos_a, sin_a)
         s.force[i] += f
         s.torque[i] += t
@@ -133,7 +133,7 @@ def main(argv=None) -> None:
         limit = sim.speed_limit()
         rows = [
             timed(lambda: pairs_only(md, s, sim.list_buffer, dt), args.launches, args.repeats, clock),
-            timed(lambda: reverse_only(s), args.launches, args.repeats, clock),
+            timed(lambda: reverse_only(md, s), args.launches, args.repeats, clock),
             timed(lambda: walls_only(md, s, dt, spin, cos_a, sin_a), args.launches, args.repeats, clock),
             timed(lambda: kernels_step.integrate(md, s, 0.0, limit), args.launches, args.repeats, clock),
         ]

@@ -1,7 +1,8 @@
 """Neighbour search: a cell list built by counting sort, and Verlet lists with tangential history.
 
 From m (Model): grid_lo [m] lowest corner, grid_inv 1/cell size [1/m], grid_dims (3,) cells per
-axis, skin [m]; friction (compiled in). Fields of s (State; N particles, C cells, K slots,
+axis, skin [m]; count and cells, the particles and cells in use (the fields hold room for more:
+engine/fields.py); friction (compiled in). Fields of s (State; N particles, C cells, K slots,
 double-buffered lists indexed by `cur` in {0, 1}): particle_cell (N,) cell index; cell_count,
 cell_fill (C,); cell_start (C+1,); cell_particles (N,); nbr (2, N, K) partner indices, sorted
 ascending, each pair once (in the row of the particle in the earlier cell, or of the lower index
@@ -33,23 +34,23 @@ def bin_particles(m: ti.template(), s: ti.template()):
     """Counting sort of particles into cells: count, exclusive prefix sum, scatter indices, then
     each cell's few indices sorted ascending (the scatter order depends on thread timing)."""
     ti.loop_config(serialize=m.serial)
-    for c in range(s.cell_count.shape[0]):
+    for c in range(m.cells[None]):
         s.cell_count[c] = 0
         s.cell_fill[c] = 0
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         c = flat(cell_of(s.x[i], m), m)
         s.particle_cell[i] = c
         ti.atomic_add(s.cell_count[c], 1)
     ti.loop_config(serialize=True)
-    for c in range(s.cell_count.shape[0]):
+    for c in range(m.cells[None]):
         s.cell_start[c + 1] = s.cell_start[c] + s.cell_count[c]
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         c = s.particle_cell[i]
         s.cell_particles[s.cell_start[c] + ti.atomic_add(s.cell_fill[c], 1)] = i
     ti.loop_config(serialize=m.serial)
-    for c in range(s.cell_count.shape[0]):
+    for c in range(m.cells[None]):
         for a in range(s.cell_start[c] + 1, s.cell_start[c + 1]):
             j = s.cell_particles[a]
             b = a - 1
@@ -82,7 +83,7 @@ def build_lists(m: ti.template(), s: ti.template(), cur: int, renumbered: int):
     old = 1 - cur
     skin = m.skin[None]
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         p = s.x[i]
         reach = m.radius[i] + skin
         ci = cell_of(p, m)
@@ -155,9 +156,9 @@ def brute_force_lists(m: ti.template(), s: ti.template(), cur: int):
     build_reverse."""
     K = ti.static(s.nbr.shape[2])
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         count = 0
-        for j in range(i + 1, s.x.shape[0]):
+        for j in range(i + 1, m.count[None]):
             cut = m.radius[i] + m.radius[j] + m.skin[None]
             if j > i and (s.x[i] - s.x[j]).norm_sqr() < cut * cut:
                 if count < K:
@@ -176,17 +177,17 @@ def build_reverse(m: ti.template(), s: ti.template(), cur: int):
     count needed."""
     K = ti.static(s.nbr.shape[2])
     ti.loop_config(serialize=m.serial)
-    for i in range(s.rev_n.shape[0]):
+    for i in range(m.count[None]):
         s.rev_n[i] = 0
     ti.loop_config(serialize=m.serial)
-    for k in range(s.x.shape[0]):
+    for k in range(m.count[None]):
         for b in range(s.nbr_n[cur, k]):
             j = s.nbr[cur, k, b]
             e = ti.atomic_add(s.rev_n[j], 1)
             if e < K:
                 s.rev[j, e] = k * K + b
     ti.loop_config(serialize=m.serial)
-    for i in range(s.rev_n.shape[0]):
+    for i in range(m.count[None]):
         count = s.rev_n[i]
         if count > K:
             ti.atomic_or(s.status[st.FLAGS], st.NEIGHBOUR_OVERFLOW)

@@ -74,10 +74,10 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
     """One time step: forces at the current state, then (with `move` != 0) the move. Without it, only
     the forces and torques (the tangential springs advance as in a step)."""
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         _pairs_of(i, m, s, cur, dt)
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         _finish_forces(i, m, s, dt, spin, cos_a, sin_a)
         if move != 0:
             advance(i, m, s, dt, speed_limit)
@@ -93,9 +93,9 @@ def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.nd
     done = 0
     ti.loop_config(serialize=True)
     for k in range(trig.shape[0]):
-        for i in range(s.x.shape[0]):
+        for i in range(m.count[None]):
             _pairs_of(i, m, s, cur, dt)
-        for i in range(s.x.shape[0]):
+        for i in range(m.count[None]):
             _finish_forces(i, m, s, dt, spin, trig[k, 0], trig[k, 1])
             if move != 0:
                 advance(i, m, s, dt, speed_limit)
@@ -109,7 +109,7 @@ def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.nd
 def integrate(m: ti.template(), s: ti.template(), dt: float, speed_limit: float):
     """The move of a step, after `forces`."""
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         advance(i, m, s, dt, speed_limit)
 
 
@@ -117,7 +117,7 @@ def integrate(m: ti.template(), s: ti.template(), dt: float, speed_limit: float)
 def profile_pairs(m: ti.template(), s: ti.template(), cur: int, dt: float):
     """The first pass alone (the per-phase profile)."""
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         _pairs_of(i, m, s, cur, dt)
 
 
@@ -125,7 +125,7 @@ def profile_pairs(m: ti.template(), s: ti.template(), cur: int, dt: float):
 def profile_walls(m: ti.template(), s: ti.template(), dt: float, spin: float, cos_a: float, sin_a: float, w: ti.template()):
     """The second pass's walls alone, their force and torque into w.force, w.torque (the per-phase profile)."""
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         w.force[i], w.torque[i] = _walls_of(i, m, s, dt, spin, cos_a, sin_a)
 
 
@@ -133,5 +133,5 @@ def profile_walls(m: ti.template(), s: ti.template(), dt: float, spin: float, co
 def profile_gather(m: ti.template(), s: ti.template(), w: ti.template()):
     """The rest of the second pass after `profile_walls`: the reverse pairs, and the sums (the per-phase profile)."""
     ti.loop_config(serialize=m.serial)
-    for i in range(s.x.shape[0]):
+    for i in range(m.count[None]):
         _gather(i, m, s, w.force[i], w.torque[i])

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from mixerlab import ConfigError, Material, Scene, Shell, SimulationError, Simulator
+from mixerlab.model.budget import capacity
 
 R = 0.00075
 
@@ -86,7 +87,7 @@ def test_unavailable_arch_is_a_clear_error():
 def test_frictionless_scene_keeps_no_history():
     sim = Simulator(_pair(particle_particle=Material(friction=0.0)))
     assert not sim.friction and sim.state.xi.shape == (2, 1, 1)
-    assert Simulator(_pair()).state.xi.shape[1] == 2
+    assert Simulator(_pair()).state.xi.shape[1] == capacity(2)  # a row per particle (and room for more)
 
 
 @pytest.mark.slow

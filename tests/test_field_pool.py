@@ -8,6 +8,7 @@ import pytest
 import taichi as ti
 
 from mixerlab import Scene, Simulator
+from mixerlab.model.budget import capacity
 from mixerlab.settings.config import Config
 
 pytestmark = pytest.mark.slow  # over 10 s each on the project's 2-core machine (the fast subset leaves them out)
@@ -38,3 +39,38 @@ def test_a_kept_field_set_steps_as_new_fields_do():
         np.testing.assert_array_equal(getattr(kept.state, name).to_numpy(), getattr(new.state, name).to_numpy(), name)
     measured = lambda sim: {k: v for k, v in sim.diagnostics().items() if k != "steps_per_second"}  # noqa: E731
     assert measured(kept) == measured(new)
+
+
+def test_a_scene_of_fewer_particles_steps_in_the_kept_fields_of_a_larger_one():
+    """Fields have room for capacity(n) particles (model.budget), so a scene of 400 particles takes
+    the kept fields of one of 425: the kernels loop over the count in use. The larger run's rows past
+    the count (springs, lists, work) must not leak into the smaller one: it steps bit for bit as in
+    fields of its own."""
+    scene = Scene.from_config(Config.from_toml(SMOKE)).replace(rpm=200.0)
+    keep = np.arange(scene.n) < 400
+    fewer = scene.replace(**{k: getattr(scene, k)[keep] for k in ("x", "v", "omega", "radius", "density", "labels")})
+    assert capacity(fewer.n) == capacity(scene.n) and fewer.n < scene.n
+    larger = Simulator(scene)
+    larger.step(400)
+    model = larger.model
+    larger.close()
+    kept = Simulator(fewer)
+    assert kept.model is model  # the larger scene's set: no kernel compiled again
+    kept.step(300)
+    new = Simulator(fewer)
+    assert new.model is not model
+    new.step(300)
+    a, b = kept.save_state()[0], new.save_state()[0]
+    assert a["x"].shape == (400, 3)  # the rows in use only
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], name)
+    for name in ("xi", "nbr", "work", "touching"):  # and the rows past the count are still zero
+        rows = getattr(kept.state, name).to_numpy()
+        assert not np.any(rows[:, 400:] if name in ("xi", "nbr") else rows[400:]), name
+
+
+def test_capacity_rounds_up_by_at_most_half_and_is_a_few_sizes():
+    sizes = [capacity(n) for n in range(1, 200_001)]
+    assert all(c >= n for n, c in enumerate(sizes, 1)) and sizes == sorted(sizes)
+    assert max(c / n for n, c in enumerate(sizes, 1) if n > 64) <= 1.5
+    assert len(set(sizes)) == 25  # 64, 96, 128, 192, ... 196 608, 262 144: a few compiled shapes

@@ -121,7 +121,7 @@ def test_history_follows_a_pair_that_changes_row():
         for _ in range(40):
             sim.step(1)
             if skin < 1e-5:
-                rows.add(tuple(sim.state.touching.to_numpy()))  # touching pairs per row
+                rows.add(tuple(sim.state.touching.to_numpy()[:2]))  # touching pairs per row (of the 2 in use)
         finals.append(sim.frame())
     assert {(1, 0), (0, 1)} <= rows  # the contact was held in either particle's row
     assert sim.diagnostics()["rebuilds"] < 3 and finals[0].omega[0, 0] > 1.0  # the spring acted

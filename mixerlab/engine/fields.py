@@ -1,5 +1,9 @@
 """The engine's Taichi fields: Model (fixed at build), State (changes every step) and Control
-(what a slider moves). Their layout is described in docs/ARCHITECTURE.md."""
+(what a slider moves). Their layout is described in docs/ARCHITECTURE.md.
+
+Per-particle fields hold N = model.budget.capacity(n) rows for a scene of n particles, and the cell
+list C = capacity(cells) cells: the kernels loop over Model.count and Model.cells, and the rows past
+them stay zero. So scenes of nearby sizes have fields of one shape and share compiled kernels."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,6 +27,19 @@ def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
     return f
 
 
+def read_rows(field, n: int, axis: int = 0) -> np.ndarray:
+    """The first n rows along `axis` of a field with room for more: the particles in use, as numpy."""
+    return field.to_numpy()[(slice(None),) * axis + (slice(0, n),)]
+
+
+def write_rows(field, a: np.ndarray, axis: int = 0) -> None:
+    """Write a into the first a.shape[axis] rows along `axis` of field; the rows past them become 0."""
+    a = np.asarray(a)
+    full = np.zeros(field.shape + a.shape[len(field.shape):], a.dtype)  # a vector field's components last
+    full[(slice(None),) * axis + (slice(0, a.shape[axis]),)] = a
+    field.from_numpy(full)
+
+
 @ti.data_oriented
 class Model:
     """Fixed at build. Per particle: radius (N,) [m]; mass, inv_mass (N,) [kg, 1/kg]; inv_inertia (N,)
@@ -30,8 +47,9 @@ class Model:
     wall (walls.WALL_SIZE,) where the walls are [m]; blade_lo, blade_hi (3,) a blade plate's box in its own
     frame [m] (model.geometry.Blade.box); gravity (3,) [m/s^2]; skin [m]; overlap_limit;
     grid_lo (3,) [m], grid_inv [1/m] and grid_dims (3,) (int) of the cell list; domain_lo/hi (3,) [m]
-    the box a particle must stay in. Compiled into the kernels: friction, guards, walls (WallKinds),
-    serial (every loop on the calling thread)."""
+    the box a particle must stay in; count and cells (int): the particles and cells in use, the loops'
+    ends (N and C are the room the fields have). Compiled into the kernels: friction, guards, walls
+    (WallKinds), serial (every loop on the calling thread)."""
 
     def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds,
                  serial: bool):
@@ -43,6 +61,7 @@ class Model:
         for name in ("skin", "overlap_limit", "grid_inv"):
             setattr(self, name, _field(fb, fp))
         self.grid_dims = _field(fb, ti.i32, (3,))
+        self.count, self.cells = _field(fb, ti.i32), _field(fb, ti.i32)
         self.friction, self.guards, self.walls, self.serial = friction, guards, walls, serial
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from mixerlab.engine import runtime
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control
+from mixerlab.engine.fields import Control, read_rows, write_rows
 from mixerlab.engine.saved_lists import half_lists, slots_needed
 from mixerlab.model.frame import Frame
 from mixerlab.kernels import status as st
@@ -31,7 +31,7 @@ class Readout:
         order = self._scene_order()
 
         def scene_order(field):
-            return field.to_numpy()[order]
+            return self._rows(field)[order]
 
         return Frame(t=self.t, step=self.steps, x=scene_order(s.x), v=scene_order(s.v),
                      omega=scene_order(s.omega), radius=self.scene.radius.copy(), labels=self.labels.copy(),
@@ -46,9 +46,9 @@ class Readout:
         s = self.state
         m = self.scene.mass[self._ids]
         r = self.scene.radius[self._ids]
-        v, w = s.v.to_numpy().astype(np.float64), s.omega.to_numpy().astype(np.float64)
+        v, w = self._rows(s.v).astype(np.float64), self._rows(s.omega).astype(np.float64)
         ke = 0.5 * float(np.sum(m * np.sum(v * v, axis=1))) + 0.5 * float(np.sum(0.4 * m * r * r * np.sum(w * w, axis=1)))
-        pe = -float(np.sum(m * (s.x.to_numpy().astype(np.float64) @ np.asarray(self.scene.gravity, float))))
+        pe = -float(np.sum(m * (self._rows(s.x).astype(np.float64) @ np.asarray(self.scene.gravity, float))))
         return {
             "kinetic_energy": ke,
             "potential_energy": pe,
@@ -150,41 +150,51 @@ class Readout:
         """Give the fields back (engine/pool.py keeps them for the next Simulator of these shapes)."""
         self._release()
 
+    def _rows(self, field, axis: int = 0) -> np.ndarray:
+        """A per-particle field's rows of the particles in use (along `axis`: 1 for the lists' (2, N, ...))."""
+        return read_rows(field, self.scene.n, axis)
+
     def _state_arrays(self) -> dict:
         s = self.state
-        arrays = {name: getattr(s, name).to_numpy() for name in ("x", "v", "omega", "x_ref", "nbr", "nbr_n", "xi", "xi_wall",
-                                                                 "work", "angular_impulse")}
+        arrays = {name: self._rows(getattr(s, name)) for name in ("x", "v", "omega", "x_ref", "xi_wall", "work",
+                                                                  "angular_impulse")}
+        arrays.update({name: self._rows(getattr(s, name), 1) for name in ("nbr", "nbr_n", "xi")})
         arrays["impeller_work"] = np.array(self._work_taken)
         arrays["max_overlap"] = np.array(self.max_overlap())
         if hasattr(s, "mesh"):  # a mesh impeller's contact slots
-            arrays.update({f"mesh_{name}": getattr(s.mesh, name).to_numpy() for name in s.mesh.PER_PARTICLE})
+            arrays.update({f"mesh_{name}": self._rows(getattr(s.mesh, name)) for name in s.mesh.PER_PARTICLE})
         return arrays
 
     def _restore(self, saved: dict) -> None:
         s = self.state
-        for name in ("x", "v", "omega", "x_ref", "nbr_n", "xi_wall"):
-            getattr(s, name).from_numpy(saved[name])
+        for name in ("x", "v", "omega", "x_ref", "xi_wall"):
+            write_rows(getattr(s, name), saved[name])
+        write_rows(s.nbr_n, saved["nbr_n"], 1)
         self._work_taken = float(saved.get("impeller_work", 0.0))
         self._overlap_taken = float(saved.get("max_overlap", 0.0))
         for name in ("work", "angular_impulse"):  # absent from states saved before the torque was kept
             if name in saved:
-                getattr(s, name).from_numpy(saved[name])
+                write_rows(getattr(s, name), saved[name])
             else:
                 getattr(s, name).fill(0)
         s.worst.fill(0)
         k = min(saved["nbr"].shape[2], s.slots)
-        nbr = np.zeros(s.nbr.shape, np.int32)
-        nbr[:, :, :k] = saved["nbr"][:, :, :k]
-        s.nbr.from_numpy(nbr)
-        xi = np.zeros(s.xi.shape + (3,), self._np_fp)
-        xi[:, :, :k] = saved["xi"][:, :, :k]
-        s.xi.from_numpy(xi)
+        write_rows(s.nbr, self._fit_slots(saved["nbr"], s.nbr.shape[2]).astype(np.int32), 1)
+        write_rows(s.xi, self._fit_slots(saved["xi"], s.xi.shape[2]).astype(self._np_fp), 1)
         s.touch.fill(-1)  # every slot may hold a spring
         s.wall_touch.fill(-1)
         if hasattr(s, "mesh"):  # a state saved without a mesh (another impeller) starts with no mesh contacts
             for name in s.mesh.PER_PARTICLE:
                 field = getattr(s.mesh, name)
-                if f"mesh_{name}" in saved and saved[f"mesh_{name}"].shape == field.to_numpy().shape:
-                    field.from_numpy(saved[f"mesh_{name}"])
+                if f"mesh_{name}" in saved and saved[f"mesh_{name}"].shape == self._rows(field).shape:
+                    write_rows(field, saved[f"mesh_{name}"])
                 else:
                     field.fill(0)
+
+    @staticmethod
+    def _fit_slots(saved: np.ndarray, slots: int) -> np.ndarray:
+        """Saved (2, n, K', ...) lists or springs cut or padded (zeros) to `slots` slots."""
+        fitted = np.zeros(saved.shape[:2] + (slots,) + saved.shape[3:], saved.dtype)
+        k = min(slots, saved.shape[2])
+        fitted[:, :, :k] = saved[:, :, :k]
+        return fitted

@@ -17,10 +17,10 @@ import numpy as np
 import taichi as ti
 
 from mixerlab.engine import pool, runtime
-from mixerlab.model.budget import MAX_CELLS, neighbour_slots
+from mixerlab.model.budget import MAX_CELLS, capacity, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces
+from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces, write_rows
 from mixerlab.engine.phase_clock import PhaseClock
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
@@ -123,10 +123,11 @@ class Simulator(Readout):
         self.dims = np.maximum(np.ceil((hi - lo) / self.cell).astype(int), 1)
 
     def _allocate(self, slots: int) -> None:
-        """The fields for `slots` neighbours a particle: a kept set of the same shapes (engine/pool.py,
-        its kernels compiled already), else new ones."""
-        n, imp = self.scene.n, self.scene.impeller
-        cells, walls_kind, mesh = int(np.prod(self.dims)), self._wall_kinds(), isinstance(imp, MeshImpeller)
+        """The fields for `slots` neighbours a particle, with room for capacity(n) particles and
+        capacity(cells) cells: a kept set of the same shapes (engine/pool.py, its kernels compiled
+        already), else new ones."""
+        n, imp = capacity(self.scene.n), self.scene.impeller
+        cells, walls_kind, mesh = capacity(int(np.prod(self.dims))), self._wall_kinds(), isinstance(imp, MeshImpeller)
         mesh_shapes = ()
         if mesh:
             mesh_shapes = (imp.mesh.closed, *(np.shape(getattr(imp.mesh, attr)) for attr, _ in MeshModel._ARRAYS.values()),
@@ -153,18 +154,15 @@ class Simulator(Readout):
         ids = self._ids
         m, r = scene.mass[ids], scene.radius[ids]
         md = self.model
-        md.radius.from_numpy(r.astype(self._np_fp))
-        md.mass.from_numpy(m.astype(self._np_fp))
-        md.inv_mass.from_numpy((1.0 / m).astype(self._np_fp))
-        md.inv_inertia.from_numpy((1.0 / (0.4 * m * r * r)).astype(self._np_fp))
+        for field, a in ((md.radius, r), (md.mass, m), (md.inv_mass, 1.0 / m), (md.inv_inertia, 1.0 / (0.4 * m * r * r))):
+            write_rows(field, a.astype(self._np_fp))
         self._load_constants()
 
     def _load_state(self, x, v, omega) -> None:
         ids = self._ids
         s = self.state
-        s.x.from_numpy(x[ids].astype(self._np_fp))
-        s.v.from_numpy(v[ids].astype(self._np_fp))
-        s.omega.from_numpy(omega[ids].astype(self._np_fp))
+        for field, a in ((s.x, x), (s.v, v), (s.omega, omega)):
+            write_rows(field, a[ids].astype(self._np_fp))
         s.status.fill(0)
         s.status[st.PARTICLE] = st.NO_PARTICLE
 
@@ -188,7 +186,7 @@ class Simulator(Readout):
         s.status[st.NEIGHBOURS_NEEDED] = 0
         renumbered = self._old_slots is not None
         if renumbered:
-            s.old_slot.from_numpy(self._old_slots)
+            write_rows(s.old_slot, self._old_slots)
         neighbours.build_lists(md, s, self.list_buffer, int(renumbered))
         self._build_reverse()  # on overflow this grows the lists and comes back here
         self._old_slots = None
@@ -219,7 +217,7 @@ class Simulator(Readout):
         The particle arrays are permuted here; the lists keep the old numbers until the build
         that follows, which finds each pair's spring through old_slot (new slot -> old slot)."""
         s = self.state
-        x = s.x.to_numpy().astype(np.float64)
+        x = self._rows(s.x).astype(np.float64)
         cell = np.floor((x - self.domain[0]) / self.cell).astype(np.int64)
         cell = np.clip(cell, 0, self.dims - 1)
         key = (cell[:, 2] * self.dims[1] + cell[:, 1]) * self.dims[0] + cell[:, 0]
@@ -231,8 +229,8 @@ class Simulator(Readout):
         if isinstance(self.scene.impeller, MeshImpeller):
             fields += [getattr(s.mesh, name) for name in MeshSlots.PER_PARTICLE]
         for field in fields:
-            if field.shape[0] == len(perm):
-                field.from_numpy(field.to_numpy()[perm])
+            if field.shape[0] > 1:  # not the frictionless scene's one-row stand-ins
+                write_rows(field, self._rows(field)[perm])
         self._ids = self._ids[perm]
         self._load_model(self.scene)
         old = perm if self._old_slots is None else self._old_slots[perm]  # lists still numbered before a pending renumbering
@@ -268,6 +266,7 @@ class Simulator(Readout):
         md.grid_lo[None] = self.domain[0].tolist()
         md.grid_inv[None] = 1.0 / self.cell
         md.grid_dims.from_numpy(self.dims.astype(np.int32))
+        md.count[None], md.cells[None] = sc.n, int(np.prod(self.dims))
         md.domain_lo[None] = self.domain[0].tolist()
         md.domain_hi[None] = self.domain[1].tolist()
 
@@ -291,7 +290,7 @@ class Simulator(Readout):
         md, s = self.model, self.state
         dt, spin, cos_a, sin_a = self.impeller_args()
         if self._wall_forces is None:
-            self._wall_forces = WallForces(self.scene.n, self.fp)
+            self._wall_forces = WallForces(capacity(self.scene.n), self.fp)
         kernels_step.profile_pairs(md, s, self.list_buffer, dt)
         clock.lap("pairs")
         kernels_step.profile_walls(md, s, dt, spin, cos_a, sin_a, self._wall_forces)
@@ -373,8 +372,8 @@ class Simulator(Readout):
     def _readback(self) -> Readback:
         """The state a diagnosis reads (engine/diagnosis.py), as numpy."""
         s, b = self.state, self.list_buffer
-        return Readback(self.scene, s.status.to_numpy(), s.x.to_numpy(), s.v.to_numpy(), self._ids, s.nbr.to_numpy()[b],
-                        s.nbr_n.to_numpy()[b], self.t, self.steps, self.dt, self.t_c, self.domain, self.max_overlap())
+        return Readback(self.scene, s.status.to_numpy(), self._rows(s.x), self._rows(s.v), self._ids,
+                        self._rows(s.nbr, 1)[b], self._rows(s.nbr_n, 1)[b], self.t, self.steps, self.dt, self.t_c, self.domain, self.max_overlap())
 
     def forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Force [N] and torque [N m] on each particle (scene order) at the current state, without stepping.
@@ -383,7 +382,7 @@ class Simulator(Readout):
         """
         self._force_pass()
         order = self._scene_order()
-        return self.state.force.to_numpy()[order], self.state.torque.to_numpy()[order]
+        return self._rows(self.state.force)[order], self._rows(self.state.torque)[order]
 
     def neighbour_rows(self, brute_force: bool = False) -> list[np.ndarray]:
         """Each particle's Verlet-list partners (scene indices, sorted; both particles of a pair),
@@ -394,7 +393,7 @@ class Simulator(Readout):
             s.xi.fill(0)
             s.touch.fill(-1)
             self._build_reverse()
-        nbr, nbr_n = s.nbr.to_numpy()[self.list_buffer], s.nbr_n.to_numpy()[self.list_buffer]
+        nbr, nbr_n = self._rows(s.nbr, 1)[self.list_buffer], self._rows(s.nbr_n, 1)[self.list_buffer]
         rows, slots = np.nonzero(np.arange(nbr.shape[1])[None, :] < nbr_n[:, None])
         a, b = self._ids[rows], self._ids[nbr[rows, slots]]
         owner, partner = np.concatenate([a, b]), np.concatenate([b, a])

@@ -162,7 +162,8 @@ class SceneKeeper:
         3 + plates, a disc 3: plate slots are dropped or start empty)."""
         arrays = dict(arrays)
         have = arrays["xi_wall"]
-        shape = sim.state.xi_wall.shape + (3,)
+        rows, slots = sim.state.xi_wall.shape  # rows: room for the particles (1 without friction)
+        shape = (min(rows, sim.scene.n), slots, 3)
         if have.shape != shape:
             fitted = np.zeros(shape, have.dtype)
             if have.shape[0] == shape[0]:

@@ -34,6 +34,17 @@ def neighbour_slots(radius_min: float, radius_max: float, skin: float) -> int:
     return max(8, math.ceil(0.5 * PACKING_LIMIT * shell / r0**3))
 
 
+def capacity(count: int) -> int:
+    """Rows a field holds for `count` particles (or cells): count rounded up to 2^k or 3 * 2^(k-1), at
+    least 64. A field's shape is compiled into every kernel that reads it, so scenes whose counts round
+    to the same capacity share compiled kernels (engine/pool.py, Taichi's offline cache); the kernels
+    loop over the count only (Model.count, Model.cells)."""
+    cap = 64
+    while cap < count:
+        cap = cap * 3 // 2 if cap & (cap - 1) == 0 else cap * 4 // 3
+    return cap
+
+
 MESH_SLOTS = 4  # mesh contacts a particle keeps (engine.fields.MeshSlots)
 
 
@@ -59,7 +70,8 @@ def memory_bytes(config: Config, n: int) -> dict[str, int]:
     friction = any(m.friction > 0 for m in (config.material.particle_particle, config.material.particle_wall))
     wall_slots = 3 + (config.impeller.blade_arms if config.impeller.type == "blade" else 0)
     mesh_slots = MESH_SLOTS * (6 * fp + 4) + 4 if config.impeller.type == "mesh" else 0  # engine.fields.MeshSlots
-    fields = n * (field_bytes_per_particle(slots, wall_slots, fp, friction) + mesh_slots) + 12 * cell_count(config)
+    fields = (capacity(n) * (field_bytes_per_particle(slots, wall_slots, fp, friction) + mesh_slots)
+              + 12 * capacity(cell_count(config)))
     return {"fill": FILL_TEMPORARIES * 3 * 8 * lattice_site_count(config), "particles": SCENE_BYTES * n,
             "fields": fields, "checkpoint copy": fields // 2}
 
