@@ -3,8 +3,9 @@
 Taichi compiles a kernel for the fields it is given; engine/pool.py keeps a closed Simulator's fields
 for the next one of the same shapes. Three Simulators of the smoke scene are built one after the
 other as `sim = Simulator(scene)` (each while the previous one still exists, so the third is the
-first that can take kept fields), for the box blade and the same blade as a mesh. Prints build
-time, first step (compile of the step kernel) and 100 more steps (ti.sync before each clock stop).
+first that can take kept fields), for the box blade and the same blade as a mesh; then, the third
+closed, a fourth of the scene less 25 particles (another count, the same field capacity: it takes
+the third's fields). Prints build time, first step and 100 more steps (ti.sync before each clock stop).
 
     .venv/bin/python benchmarks/compile_time.py
 """
@@ -27,9 +28,12 @@ def main() -> None:
     print(f"{'impeller':<8} {'Simulator':>9} {'build s':>8} {'first step s':>12} {'100 steps s':>11}")
     for name, sc in (("box", scene), ("mesh", mesh)):
         sim = None
-        for k in range(3):
+        fewer = sc.first(sc.n - 25)
+        for k, built in enumerate((sc, sc, sc, fewer)):
+            if built is fewer:
+                sim.close()
             t0 = time.perf_counter()
-            sim = Simulator(sc)
+            sim = Simulator(built)
             t1 = time.perf_counter()
             sim.step(1)
             ti.sync()
@@ -37,7 +41,7 @@ def main() -> None:
             sim.step(100)
             ti.sync()
             t3 = time.perf_counter()
-            print(f"{name:<8} {k + 1:>9d} {t1 - t0:>8.2f} {t2 - t1:>12.2f} {t3 - t2:>11.3f}", flush=True)
+            print(f"{name:<8} {f'{k + 1} ({built.n})':>9} {t1 - t0:>8.2f} {t2 - t1:>12.2f} {t3 - t2:>11.3f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -47,8 +47,7 @@ def test_a_scene_of_fewer_particles_steps_in_the_kept_fields_of_a_larger_one():
     the count (springs, lists, work) must not leak into the smaller one: it steps bit for bit as in
     fields of its own."""
     scene = Scene.from_config(Config.from_toml(SMOKE)).replace(rpm=200.0)
-    keep = np.arange(scene.n) < 400
-    fewer = scene.replace(**{k: getattr(scene, k)[keep] for k in ("x", "v", "omega", "radius", "density", "labels")})
+    fewer = scene.first(400)
     assert capacity(fewer.n) == capacity(scene.n) and fewer.n < scene.n
     larger = Simulator(scene)
     larger.step(400)

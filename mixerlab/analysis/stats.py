@@ -10,13 +10,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy.stats import t as student_t
 
 LEVEL = 0.95
 
 
 def t_quantile(p: float, df: float) -> float:
     """The t with P(T <= t) = p of Student's t with df (> 0, not necessarily whole) degrees of freedom."""
+    from scipy.stats import t as student_t  # here: scipy.stats takes ~1 s to import, and most commands need none
+
     return float(student_t.ppf(p, df))
 
 

@@ -7,15 +7,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from mixerlab.model.mesh import ImpellerMesh, MeshError, load_mesh, plates_mesh
 from mixerlab.model.mesh import distance as mesh_distance
 from mixerlab.settings.config import Config
 from mixerlab.settings.errors import ConfigError
 from mixerlab.settings.presets import MESH_DIR, PRESET_DIR
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 @dataclass(frozen=True)

@@ -10,9 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:  # trimesh is imported where it is used: ~0.4 s a process, for mesh impellers only
+    import trimesh
 
 EXTENSIONS = (".stl", ".obj", ".ply")
 DEGENERATE_REL = 1e-6  # a triangle is degenerate below (DEGENERATE_REL * bbox diagonal)^2 in area
@@ -184,6 +187,8 @@ def load_mesh(path, scale=1.0, offset=(0.0, 0.0, 0.0), shell_radius=None, shell_
         raise MeshError(f"{where}: unsupported extension '{file.suffix}' (allowed: {', '.join(EXTENSIONS)})")
     if not file.is_file():
         raise MeshError(f"{where}: no such file")
+    import trimesh
+
     try:
         tm = trimesh.load(file, force="mesh", process=False)
     except Exception as err:  # trimesh raises many types on a corrupt file
@@ -230,6 +235,8 @@ def _validated(tm, where, shell_radius, shell_height, need_closed, scale, shift)
 def box_mesh(lo, hi) -> trimesh.Trimesh:
     """A closed axis-aligned box from corner lo to corner hi [m]: 12 triangles, normals outward, each
     face split by the diagonal through corner lo or hi (so 6 triangles meet there, 4 at the others)."""
+    import trimesh
+
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     corners = np.array([[(hi if (v >> a) & 1 else lo)[a] for a in range(3)] for v in range(8)])  # bit a: axis a high
     quads = [(0, 2, 6, 4), (0, 1, 5, 4), (0, 1, 3, 2), (7, 5, 1, 3), (7, 6, 2, 3), (7, 6, 4, 5)]  # diagonal a-c
@@ -244,6 +251,8 @@ def box_mesh(lo, hi) -> trimesh.Trimesh:
 def plates_mesh(lo, hi, angles) -> trimesh.Trimesh:
     """Closed boxes from corner lo to hi [m] (box_mesh), one turned about +z by each of angles [rad]:
     a blade's plates (model.geometry.Blade.mesh, whose Blade.box and plate_angles give them)."""
+    import trimesh
+
     parts = []
     for angle in angles:
         box = box_mesh(lo, hi)
@@ -258,6 +267,8 @@ def pitched_mesh(*, blades=3, tip_radius, hub_radius, height, thickness, pitch_d
     sides) and `blades` flat plates of `thickness`, each inclined pitch_deg from the horizontal about
     its radial axis, 2 k pi/blades apart; hub and blades fill floor_clearance..floor_clearance + height
     in z, and the blades' outer corners lie at tip_radius [m]."""
+    import trimesh
+
     pitch = math.radians(pitch_deg)
     chord = (height - thickness * math.cos(pitch)) / math.sin(pitch)
     half_width = 0.5 * (chord * math.cos(pitch) + thickness * math.sin(pitch))
@@ -295,6 +306,8 @@ def winding_number(mesh: ImpellerMesh, points: np.ndarray) -> np.ndarray:
 
 def distance(mesh: ImpellerMesh, points: np.ndarray) -> np.ndarray:
     """Distance (N,) [m] from points (N, 3) [m] to the mesh's surface, 0 inside a closed mesh."""
+    import trimesh
+
     p = np.asarray(points, dtype=np.float64)
     best = np.full(len(p), np.inf)
     for tri in mesh.vertices[mesh.triangles]:

@@ -17,6 +17,7 @@ from mixerlab.settings.contact import collision_time, damping_ratio
 
 
 _PAPER = MaterialConfig()
+PER_PARTICLE = ("x", "v", "omega", "radius", "density", "labels")  # the arrays of one row a particle
 
 
 @dataclass(frozen=True)
@@ -203,3 +204,7 @@ class Scene:
     def replace(self, **changes) -> "Scene":
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
+
+    def first(self, count: int) -> "Scene":
+        """A copy with only the first `count` particles."""
+        return self.replace(**{name: getattr(self, name)[:count] for name in PER_PARTICLE})
