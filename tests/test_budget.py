@@ -12,7 +12,7 @@ import taichi as ti
 
 from mixerlab import Simulator
 from mixerlab.io import RunWriter
-from mixerlab.model.budget import (capacity, cell_count, check_disk, check_memory, field_bytes_per_particle, memory_bytes,
+from mixerlab.model.budget import (CELLS_LEAST, capacity, cell_count, check_disk, check_memory, field_bytes_per_particle, memory_bytes,
                                    run_file_bytes)
 from mixerlab.model.frame import Frame
 from mixerlab.settings.config import Config, ConfigError
@@ -33,7 +33,7 @@ def test_field_estimate_matches_the_allocated_fields(precision):
     s = sim.state
     estimate = capacity(sim.scene.n) * field_bytes_per_particle(s.nbr.shape[2], s.xi_wall.shape[1],
                                                                 8 if precision == "float64" else 4, sim.friction)
-    estimate += 12 * capacity(cell_count(config))  # the fields' room (fields.py), not only the rows in use
+    estimate += 12 * capacity(cell_count(config), CELLS_LEAST)  # the fields' room (fields.py), not only the rows in use
     assert estimate == pytest.approx(allocated, rel=0.05)
     # and what check_memory is told, from the config alone (its own slot counts), is the same
     assert memory_bytes(config, sim.scene.n)["fields"] == pytest.approx(allocated, rel=0.05)

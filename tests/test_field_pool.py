@@ -71,5 +71,6 @@ def test_a_scene_of_fewer_particles_steps_in_the_kept_fields_of_a_larger_one():
 def test_capacity_rounds_up_by_at_most_half_and_is_a_few_sizes():
     sizes = [capacity(n) for n in range(1, 200_001)]
     assert all(c >= n for n, c in enumerate(sizes, 1)) and sizes == sorted(sizes)
-    assert max(c / n for n, c in enumerate(sizes, 1) if n > 64) <= 1.5
-    assert len(set(sizes)) == 25  # 64, 96, 128, 192, ... 196 608, 262 144: a few compiled shapes
+    assert sizes[0] == 1024 and max(c / n for n, c in enumerate(sizes, 1) if n > 1024) <= 1.5
+    assert sorted(set(sizes)) == [1024, 1536, 2048, 3072, 4096, 6144, 8192, 12288, 16384, 24576, 32768, 49152, 65536,
+                                  98304, 131072, 196608, 262144]  # a few compiled shapes

@@ -2,7 +2,7 @@
 (what a slider moves). Their layout is described in docs/ARCHITECTURE.md.
 
 Per-particle fields hold N = model.budget.capacity(n) rows for a scene of n particles, and the cell
-list C = capacity(cells) cells: the kernels loop over Model.count and Model.cells, and the rows past
+list C = capacity(cells, CELLS_LEAST) cells: the kernels loop over Model.count and Model.cells, and the rows past
 them stay zero. So scenes of nearby sizes have fields of one shape and share compiled kernels."""
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ import numpy as np
 import taichi as ti
 
 from mixerlab.engine import pool, runtime
-from mixerlab.model.budget import MAX_CELLS, capacity, neighbour_slots
+from mixerlab.model.budget import CELLS_LEAST, MAX_CELLS, capacity, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
 from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces, write_rows
@@ -71,7 +71,7 @@ class Simulator(Readout):
         self.steps = 0
         self.labels = scene.labels.copy()
         self._initial_speed = float(np.sqrt((scene.v**2).sum(axis=1)).max())  # [m/s], for the speed guard
-        self._ids = np.arange(scene.n)  # slot k holds the particle scene index ids[k]
+        self._ids = np.arange(scene.n)  # slot k holds the particle scene index ids[k] (numbered by cell below)
         self._rebuilds = 0
         self._wall_seconds = 0.0
         self._wall_steps = 0
@@ -84,9 +84,9 @@ class Simulator(Readout):
         if isinstance(scene.impeller, MeshImpeller):  # triangles near a centre: those within r_max + skin
             self._mesh_grid = build_grid(scene.impeller.mesh, float(scene.radius.max()) + scene.skin)
         self._allocate(scene.max_neighbours or neighbour_slots(float(scene.radius.min()), float(scene.radius.max()), scene.skin))
+        self._ids = self._cell_order(scene.x.astype(self._np_fp).astype(np.float64))  # as _reorder would: no field copied
         self._load_model(scene)
         self._load_state(scene.x, scene.v, scene.omega)
-        self._reorder()
         self.rebuild_lists()
         self._refuse_overlapping_start()
 
@@ -124,10 +124,10 @@ class Simulator(Readout):
 
     def _allocate(self, slots: int) -> None:
         """The fields for `slots` neighbours a particle, with room for capacity(n) particles and
-        capacity(cells) cells: a kept set of the same shapes (engine/pool.py, its kernels compiled
+        capacity(cells, CELLS_LEAST) cells: a kept set of the same shapes (engine/pool.py, its kernels compiled
         already), else new ones."""
-        n, imp = capacity(self.scene.n), self.scene.impeller
-        cells, walls_kind, mesh = capacity(int(np.prod(self.dims))), self._wall_kinds(), isinstance(imp, MeshImpeller)
+        n, cells, imp = capacity(self.scene.n), capacity(int(np.prod(self.dims)), CELLS_LEAST), self.scene.impeller
+        walls_kind, mesh = self._wall_kinds(), isinstance(imp, MeshImpeller)
         mesh_shapes = ()
         if mesh:
             mesh_shapes = (imp.mesh.closed, *(np.shape(getattr(imp.mesh, attr)) for attr, _ in MeshModel._ARRAYS.values()),
@@ -217,11 +217,7 @@ class Simulator(Readout):
         The particle arrays are permuted here; the lists keep the old numbers until the build
         that follows, which finds each pair's spring through old_slot (new slot -> old slot)."""
         s = self.state
-        x = self._rows(s.x).astype(np.float64)
-        cell = np.floor((x - self.domain[0]) / self.cell).astype(np.int64)
-        cell = np.clip(cell, 0, self.dims - 1)
-        key = (cell[:, 2] * self.dims[1] + cell[:, 1]) * self.dims[0] + cell[:, 0]
-        perm = np.lexsort((self._ids, key))
+        perm = self._cell_order(self._rows(s.x).astype(np.float64))
         if np.array_equal(perm, np.arange(len(perm))):
             return
         fields = [getattr(s, name) for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work",
@@ -235,6 +231,12 @@ class Simulator(Readout):
         self._load_model(self.scene)
         old = perm if self._old_slots is None else self._old_slots[perm]  # lists still numbered before a pending renumbering
         self._old_slots = old.astype(np.int32)
+
+    def _cell_order(self, x: np.ndarray) -> np.ndarray:
+        """The permutation of particles at x [m] (the fields' order) by cell, row-major, then scene index."""
+        cell = np.clip(np.floor((x - self.domain[0]) / self.cell).astype(np.int64), 0, self.dims - 1)
+        key = (cell[:, 2] * self.dims[1] + cell[:, 1]) * self.dims[0] + cell[:, 0]
+        return np.lexsort((self._ids, key))
 
     # ----- stepping -----------------------------------------------------------------------
     def _wall_kinds(self) -> WallKinds:

@@ -16,6 +16,7 @@ from mixerlab.settings.config import Config, ConfigError
 
 PACKING_LIMIT = 0.74  # densest packing fraction, for the neighbour-slot bound
 MAX_CELLS = 8_000_000  # cap on the cell-list grid (Simulator._grid enlarges cells beyond it)
+CELLS_LEAST = 16384  # the smallest cell list (engine/fields.py): 12 bytes a cell
 FILL_TEMPORARIES = 4  # the lattice is held about four times over while it is built and masked
 SCENE_BYTES = 200  # per particle: the scene's float64 arrays and the simulator's host copies of them
 FRAME_BYTES = 40  # per particle and frame in the run file: x, v, omega float32 and a label int32
@@ -34,12 +35,13 @@ def neighbour_slots(radius_min: float, radius_max: float, skin: float) -> int:
     return max(8, math.ceil(0.5 * PACKING_LIMIT * shell / r0**3))
 
 
-def capacity(count: int) -> int:
-    """Rows a field holds for `count` particles (or cells): count rounded up to 2^k or 3 * 2^(k-1), at
-    least 64. A field's shape is compiled into every kernel that reads it, so scenes whose counts round
-    to the same capacity share compiled kernels (engine/pool.py, Taichi's offline cache); the kernels
-    loop over the count only (Model.count, Model.cells)."""
-    cap = 64
+def capacity(count: int, least: int = 1024) -> int:
+    """Rows a field holds for `count` particles (or cells, with least=CELLS_LEAST): count rounded up to
+    2^k or 3 * 2^(k-1), at least `least`. A field's shape is compiled into every kernel that reads it,
+    so scenes whose counts round to the same capacity share compiled kernels (engine/pool.py, Taichi's
+    offline cache); the kernels loop over the count only (Model.count, Model.cells), so the room costs
+    memory (under 1 MB a small scene), not time."""
+    cap = least
     while cap < count:
         cap = cap * 3 // 2 if cap & (cap - 1) == 0 else cap * 4 // 3
     return cap
@@ -71,7 +73,7 @@ def memory_bytes(config: Config, n: int) -> dict[str, int]:
     wall_slots = 3 + (config.impeller.blade_arms if config.impeller.type == "blade" else 0)
     mesh_slots = MESH_SLOTS * (6 * fp + 4) + 4 if config.impeller.type == "mesh" else 0  # engine.fields.MeshSlots
     fields = (capacity(n) * (field_bytes_per_particle(slots, wall_slots, fp, friction) + mesh_slots)
-              + 12 * capacity(cell_count(config)))
+              + 12 * capacity(cell_count(config), CELLS_LEAST))
     return {"fill": FILL_TEMPORARIES * 3 * 8 * lattice_site_count(config), "particles": SCENE_BYTES * n,
             "fields": fields, "checkpoint copy": fields // 2}
 
