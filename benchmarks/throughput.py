@@ -109,6 +109,8 @@ def measure(scene: Scene, state: tuple[dict, dict], threads: int, steps: int, re
     first = time.perf_counter() - start
     sim.step(50)  # warm-up: the blade gets going
     warm = sim.save_state()
+    sim._reorder()  # warm-up: the periodic re-sort's field copies compile now, not in a timed repeat; the
+    sim.rebuild_lists()  # repeats start from `warm`, in the order it was saved in
     rates, phases = [], {}
     for _ in range(repeats):  # each repeat times the same stretch of the same run
         sim.load_state(*warm)
