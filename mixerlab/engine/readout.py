@@ -178,9 +178,12 @@ class Readout:
             else:
                 getattr(s, name).fill(0)
         s.worst.fill(0)
-        k = min(saved["nbr"].shape[2], s.slots)
-        write_rows(s.nbr, self._fit_slots(saved["nbr"], s.nbr.shape[2]).astype(np.int32), 1)
-        write_rows(s.xi, self._fit_slots(saved["xi"], s.xi.shape[2]).astype(self._np_fp), 1)
+        for name, dtype in (("nbr", np.int32), ("xi", self._np_fp)):  # (2, n, K', ...) cut or padded to the K slots
+            field, have = getattr(s, name), saved[name]
+            full = np.zeros(field.shape + have.shape[3:], dtype)
+            k = min(have.shape[2], field.shape[2])
+            full[:, :have.shape[1], :k] = have[:, :, :k]
+            field.from_numpy(full)
         s.touch.fill(-1)  # every slot may hold a spring
         s.wall_touch.fill(-1)
         if hasattr(s, "mesh"):  # a state saved without a mesh (another impeller) starts with no mesh contacts
@@ -190,11 +193,3 @@ class Readout:
                     write_rows(field, saved[f"mesh_{name}"])
                 else:
                     field.fill(0)
-
-    @staticmethod
-    def _fit_slots(saved: np.ndarray, slots: int) -> np.ndarray:
-        """Saved (2, n, K', ...) lists or springs cut or padded (zeros) to `slots` slots."""
-        fitted = np.zeros(saved.shape[:2] + (slots,) + saved.shape[3:], saved.dtype)
-        k = min(slots, saved.shape[2])
-        fitted[:, :, :k] = saved[:, :, :k]
-        return fitted
