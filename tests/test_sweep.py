@@ -18,6 +18,7 @@ import pytest
 
 import mixerlab.studies.sweep
 from mixerlab.cli import main
+from mixerlab.io.checkpoint import load_checkpoint
 from mixerlab.runner.status import run_is_complete
 from mixerlab.analysis.stats import mean_interval, t_quantile, welch_difference
 from mixerlab.report.measures import analyze_run
@@ -103,7 +104,8 @@ def _alive(group: int) -> list[str]:
 @pytest.mark.slow
 def test_a_killed_sweep_keeps_its_finished_jobs_and_leaves_no_run_behind(tmp_path, capsys):
     """`kill PID` of the sweep while its second job runs: the first job's record stays, the running
-    `mixerlab run` stops with its worker, and the next sweep runs only the second job."""
+    `mixerlab run` stops with its worker (a checkpoint), and the next sweep runs only the second job,
+    on from its checkpoint."""
     path, out = tmp_path / "ensemble.toml", tmp_path / "out"
     path.write_text('base = "smoke"\nseeds = 2\n[set]\n"protocol.run_s" = 0.05\n')
     code = "import sys; from tests.test_sweep import sweep; sys.exit(sweep(*sys.argv[1:]))"
@@ -111,7 +113,7 @@ def test_a_killed_sweep_keeps_its_finished_jobs_and_leaves_no_run_behind(tmp_pat
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 300
-        while not (out / "runs" / "seed-2.h5").exists():  # the first job has finished, the second runs
+        while not (out / "runs" / "seed-2.ckpt.h5").exists():  # the first job has finished, the second runs
             assert proc.poll() is None and time.monotonic() < deadline, "the second job did not start"
             time.sleep(0.2)
         proc.terminate()
@@ -125,8 +127,12 @@ def test_a_killed_sweep_keeps_its_finished_jobs_and_leaves_no_run_behind(tmp_pat
             os.killpg(proc.pid, signal.SIGKILL)
     assert [p.name for p in out.glob("runs/*.json")] == ["seed-1.json"]
     assert not run_is_complete(out / "runs" / "seed-2.h5")  # stopped, not left to go on as an orphan
+    stopped_at = load_checkpoint(out / "runs" / "seed-2.ckpt.h5", arrays=False)[1]["state"]["steps"]
     assert sweep(path, "--workers", "1", "--out", out) == 0
     assert "2 jobs (1 run now, 1 finished before): 2 ok" in capsys.readouterr().out
+    first, second = (json.loads((out / "runs" / f"seed-{i}.json").read_text()) for i in (1, 2))
+    assert first["resumed_from_step"] == 0 and 0 < stopped_at == second["resumed_from_step"] < second["steps"]
+    assert run_is_complete(out / "runs" / "seed-2.h5")
 
 
 @pytest.fixture

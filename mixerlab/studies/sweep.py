@@ -22,8 +22,10 @@ worker, with numerics.threads = 1 and no bed cache (each job settles its own bed
 compare), into DIR/runs/NAME.h5 (NAME from the axis values and the seed). The task then measures the
 run with report.analyze_run (the measures of `mixerlab analyze`) and writes its record atomically to
 DIR/runs/NAME.json. A job with a record there (and a complete run, unless a guard stopped it) is not
-run again; an unfinished one is run again from the start. wall_s is the whole `mixerlab run` process
-(start-up and kernel compilation included). With --scheduler, DIR and the preset must be at the same
+run again. An unfinished one (a killed sweep, a machine restart) continues from its checkpoint with
+`mixerlab run --resume`, else (no checkpoint, or one `--resume` refuses) starts again with --overwrite;
+resumed_from_step says where it went on from. wall_s is the whole last `mixerlab run` process (start-up
+and kernel compilation included), and particle_steps_per_s counts the steps that process made. With --scheduler, DIR and the preset must be at the same
 paths on the workers' machines.
 
 DIR/results.csv and .json: one row per job (settings, outcome, wall_s, particle_steps_per_s, the
@@ -110,27 +112,49 @@ def _stop_with_worker() -> None:
     _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def _checkpoint_step(run: Path) -> int | None:
+    """The step of run's checkpoint RUN.ckpt.h5 when the run file and a readable checkpoint both exist."""
+    from mixerlab.io.checkpoint import load_checkpoint
+
+    if not run.is_file():
+        return None
+    try:
+        return int(load_checkpoint(run.with_suffix(".ckpt.h5"), arrays=False)[1]["state"]["steps"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def run_job(job: Job) -> dict:
-    """Run one job (on a Dask worker): `mixerlab run` in a fresh process, then report.analyze_run.
-    Writes the record beside the run file when the job finished (ok or guard stop); returns it."""
+    """Run one job (on a Dask worker): `mixerlab run` in a fresh process (continuing an unfinished run
+    from its checkpoint), then report.analyze_run. Writes the record beside the run file when the job
+    finished (ok or guard stop); returns it."""
     from mixerlab.io import read_run
     from mixerlab.report.measures import analyze_run
 
     run = Path(job.run)
     run.parent.mkdir(parents=True, exist_ok=True)
-    argv = [sys.executable, "-m", "mixerlab.cli", "run", job.base, "--out", str(run), "--overwrite", "--quiet",
-            "--no-bed-cache", *(a for item in job.overrides for a in ("--set", item))]
+
+    def mixerlab_run(mode: str) -> subprocess.CompletedProcess:
+        argv = [sys.executable, "-m", "mixerlab.cli", "run", job.base, "--out", str(run), mode, "--quiet",
+                "--no-bed-cache", *(a for item in job.overrides for a in ("--set", item))]
+        return subprocess.run(argv, capture_output=True, text=True, preexec_fn=_stop_with_worker if _PRCTL else None)
+
     start = time.perf_counter()
-    done = subprocess.run(argv, capture_output=True, text=True, preexec_fn=_stop_with_worker if _PRCTL else None)
+    resumed_from = _checkpoint_step(run)
+    done = mixerlab_run("--resume") if resumed_from is not None else None
+    if done is None or done.returncode == 2:  # nothing to resume, or a checkpoint --resume refuses
+        resumed_from, start = 0, time.perf_counter()
+        done = mixerlab_run("--overwrite")
     wall = time.perf_counter() - start
     outcome, diagnosis = _outcome(done)
-    record = {**job.settings(), "outcome": outcome, "diagnosis": diagnosis, "wall_s": wall}
+    record = {**job.settings(), "outcome": outcome, "diagnosis": diagnosis, "wall_s": wall,
+              "resumed_from_step": resumed_from}
     try:
         if outcome in FINISHED:
             frames = read_run(run)
             steps = int(frames.steps[-1])
             record |= {"particles": frames.n_particles, "steps": steps,
-                       "particle_steps_per_s": frames.n_particles * steps / wall}
+                       "particle_steps_per_s": frames.n_particles * (steps - resumed_from) / wall}
         if outcome == "ok":
             measures = flatten(analyze_run(run).summary())
             record |= {k: v for k, v in measures.items() if k not in record}
@@ -234,7 +258,7 @@ def point_rows(sweep: Sweep, records: list[dict]) -> list[dict]:
         at.setdefault(tuple(record[k] for k in keys), []).append(record)
     ok = {p: [r for r in rs if r["outcome"] == "ok"] for p, rs in at.items()}
     reference = ok.get(tuple(sweep.reference[k] for k in keys), []) if sweep.reference else None
-    measures = _measures([r for rs in ok.values() for r in rs], [*keys, "seed"])
+    measures = _measures([r for rs in ok.values() for r in rs], [*keys, "seed", "resumed_from_step"])
     rows = []
     for point in points(sweep):
         here = tuple(point.values())
