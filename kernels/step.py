@@ -1,6 +1,7 @@
 """The DEM step as one kernel of two passes over the particles: every pair once (contacts.py),
 then each particle's reverse pairs, walls and move. One launch per step keeps the host's share
-small; a serial scene (few particles, one thread) runs many steps a launch (`serial_steps`). Either
+small; a serial scene (few particles, one thread) runs many steps a launch (`serial_steps`), and
+rebuilds its neighbour lists inside it too, so it compiles one kernel for both. Either
 kernel with `move` = 0 is a force evaluation (a runtime argument, so that a scene compiles one step
 kernel, not a moving and a probing one), `integrate` the move alone. The per-phase
 profile (Simulator.step with timings) launches the force pass as `profile_pairs`, `profile_walls`
@@ -15,6 +16,7 @@ import taichi as ti
 from . import status as st
 from .contacts import pair_sum, reverse_sum
 from .integrate import advance
+from .neighbours import build_in_order, reverse_in_order
 from .walls import NONE, wall_sum
 
 
@@ -83,26 +85,58 @@ def step(m: ti.template(), s: ti.template(), cur: int, dt: float, spin: float, c
             advance(i, m, s, dt, speed_limit)
 
 
+# what a serial scene's launch does before its steps (serial_steps' `first`)
+STEPS_ONLY, REBUILD_FIRST, REVERSE_FIRST = 0, 1, 2
+
+
 @ti.kernel
-def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.ndarray(ndim=2), dt: float, spin: float,
-                 speed_limit: float, move: int) -> int:
-    """A serial scene's (m.serial) steps, up to trig.shape[0] of them in one launch: trig[k] is the
-    (cosine, sine) of the impeller angle at the k-th. It stops after the step that sets a flag (an
-    error, or REBUILD_DUE) and returns the steps done. Each step is `step`'s arithmetic, loop for loop,
-    `move` included."""
+def serial_steps(m: ti.template(), s: ti.template(), cur: int, trig: ti.types.ndarray(ndim=2), steps: int, dt: float,
+                 spin: float, speed_limit: float, move: int, rebuilds: int, reorder_every: int, first: int,
+                 renumbered: int) -> ti.types.vector(2, ti.i32):
+    """A serial scene's (m.serial) launch: with `first` = REBUILD_FIRST the neighbour build of
+    Simulator.rebuild_lists into buffer cur (`renumbered` as build_lists'), with REVERSE_FIRST
+    build_reverse alone; then up to `steps` steps, trig[k] the (cosine, sine) of the impeller angle
+    at the k-th. A step that sets REBUILD_DUE alone is followed by the rebuild, in place into the
+    other buffer, unless it is one the host re-sorts the particles at (the rebuild after every
+    reorder_every-th of them; `rebuilds` were done before this launch). It stops after a step that
+    leaves a flag set (an error, or a rebuild for the host) or after a rebuild that overflows the
+    lists. Returns (steps done, rebuilds done). Every loop is the parallel kernels' arithmetic, loop
+    for loop (step, bin_particles, build_lists, build_reverse), `move` included."""
     done = 0
+    built = 0
+    buf = cur
     ti.loop_config(serialize=True)
-    for k in range(trig.shape[0]):
-        for i in range(m.count[None]):
-            _pairs_of(i, m, s, cur, dt)
-        for i in range(m.count[None]):
-            _finish_forces(i, m, s, dt, spin, trig[k, 0], trig[k, 1])
-            if move != 0:
-                advance(i, m, s, dt, speed_limit)
-        done += 1
-        if s.status[st.FLAGS] != 0:
-            break
-    return done
+    for _ in range(1):
+        build = int(first == REBUILD_FIRST)  # one copy of each build loop in the kernel: it compiles faster
+        reverse = int(first != STEPS_ONLY)
+        fresh = renumbered
+        while True:
+            if build:
+                build_in_order(m, s, buf, fresh)
+            if reverse:
+                reverse_in_order(m, s, buf)
+            if (build or reverse) and s.status[st.FLAGS] != 0:
+                break
+            build, reverse, fresh = 0, 0, 0
+            if done == steps:
+                break
+            for i in range(m.count[None]):
+                _pairs_of(i, m, s, buf, dt)
+            for i in range(m.count[None]):
+                _finish_forces(i, m, s, dt, spin, trig[done, 0], trig[done, 1])
+                if move != 0:
+                    advance(i, m, s, dt, speed_limit)
+            done += 1
+            if s.status[st.FLAGS] == st.REBUILD_DUE:
+                r = rebuilds + built
+                if reorder_every == 0 or r == 0 or r % reorder_every != 0:  # not Simulator._reorder's turn
+                    s.status[st.FLAGS] = 0
+                    built += 1
+                    buf = 1 - buf
+                    build, reverse = 1, 1
+            if s.status[st.FLAGS] != 0:
+                break
+    return ti.Vector([done, built])
 
 
 @ti.kernel

@@ -6,14 +6,17 @@ list C = capacity(cells, CELLS_LEAST) cells: the kernels loop over Model.count a
 them stay zero. So scenes of nearby sizes have fields of one shape and share compiled kernels."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
 from mixerlab.kernels import status as st
+from mixerlab.kernels import walls
 from mixerlab.model.budget import MESH_SLOTS
-from mixerlab.kernels.walls import WALL_SIZE, WallKinds
+from mixerlab.model.geometry import Blade, Disc, MeshImpeller
+from mixerlab.kernels.walls import BLADE, DISC, MESH, NONE, WALL_SIZE, WallKinds
 from mixerlab.settings.units import rpm_to_rad_s
 
 
@@ -63,6 +66,42 @@ class Model:
         self.grid_dims = _field(fb, ti.i32, (3,))
         self.count, self.cells = _field(fb, ti.i32), _field(fb, ti.i32)
         self.friction, self.guards, self.walls, self.serial = friction, guards, walls, serial
+
+
+def wall_kinds(sc) -> WallKinds:
+    """The walls a Scene's kernels compile in."""
+    imp = sc.impeller
+    return WallKinds(floor=bool(sc.floor), shell=sc.shell is not None, lid=sc.shell is not None and sc.shell.lid,
+                     impeller=BLADE if isinstance(imp, Blade) else DISC if isinstance(imp, Disc)
+                     else MESH if isinstance(imp, MeshImpeller) else NONE,
+                     plate_angles=imp.plate_angles if isinstance(imp, Blade) else ())
+
+
+def load_constants(md: Model, sc, domain: tuple, cell: float, dims: np.ndarray) -> None:
+    """A Scene's 0-d Model fields: materials, wall geometry (a blade plate's box from Blade.box),
+    gravity, guards, and the cell list's grid: domain (lo, hi) [m], cell [m], dims (3,) cells per axis."""
+    for field, c in ((md.pp, sc.particle_particle), (md.pw, sc.particle_wall)):
+        k_t = c.k_n * c.k_t_ratio
+        field[None] = [c.k_n, 2 * c.zeta * math.sqrt(c.k_n), k_t, 2 * c.zeta * c.damping_t_ratio * math.sqrt(k_t), c.friction]
+    imp = sc.impeller
+    if isinstance(imp, Blade):
+        md.blade_lo[None], md.blade_hi[None] = (corner.tolist() for corner in imp.box)
+    geometry = np.zeros(WALL_SIZE)
+    if sc.shell is not None:
+        geometry[walls.SHELL_RADIUS] = sc.shell.radius
+        geometry[walls.LID_HEIGHT] = sc.shell.height
+    if isinstance(imp, Disc):
+        geometry[walls.DISC_RADIUS] = imp.radius
+    md.wall[None] = geometry.tolist()
+    md.gravity[None] = list(sc.gravity)
+    md.skin[None] = sc.skin
+    md.overlap_limit[None] = sc.overlap_limit
+    md.grid_lo[None] = domain[0].tolist()
+    md.grid_inv[None] = 1.0 / cell
+    md.grid_dims.from_numpy(dims.astype(np.int32))
+    md.count[None], md.cells[None] = sc.n, int(np.prod(dims))
+    md.domain_lo[None] = domain[0].tolist()
+    md.domain_hi[None] = domain[1].tolist()
 
 
 @ti.data_oriented

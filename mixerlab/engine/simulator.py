@@ -20,14 +20,14 @@ from mixerlab.engine import pool, runtime
 from mixerlab.model.budget import CELLS_LEAST, MAX_CELLS, capacity, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces, write_rows
+from mixerlab.engine.fields import (Control, MeshModel, MeshSlots, Model, State, WallForces, load_constants,
+                                    wall_kinds, write_rows)
 from mixerlab.engine.phase_clock import PhaseClock
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
-from mixerlab.kernels import neighbours, walls
+from mixerlab.kernels import neighbours
 from mixerlab.kernels import step as kernels_step
 from mixerlab.kernels import status as st
-from mixerlab.kernels.walls import BLADE, DISC, MESH, NONE, WALL_SIZE, WallKinds
 from mixerlab.model.geometry import Blade, Disc, MeshImpeller
 from mixerlab.model.mesh import build_grid
 from mixerlab.model.scene import Scene
@@ -127,7 +127,7 @@ class Simulator(Readout):
         capacity(cells, CELLS_LEAST) cells: a kept set of the same shapes (engine/pool.py, its kernels compiled
         already), else new ones."""
         n, cells, imp = capacity(self.scene.n), capacity(int(np.prod(self.dims)), CELLS_LEAST), self.scene.impeller
-        walls_kind, mesh = self._wall_kinds(), isinstance(imp, MeshImpeller)
+        walls_kind, mesh = wall_kinds(self.scene), isinstance(imp, MeshImpeller)
         mesh_shapes = ()
         if mesh:
             mesh_shapes = (imp.mesh.closed, *(np.shape(getattr(imp.mesh, attr)) for attr, _ in MeshModel._ARRAYS.values()),
@@ -156,7 +156,7 @@ class Simulator(Readout):
         md = self.model
         for field, a in ((md.radius, r), (md.mass, m), (md.inv_mass, 1.0 / m), (md.inv_inertia, 1.0 / (0.4 * m * r * r))):
             write_rows(field, a.astype(self._np_fp))
-        self._load_constants()
+        load_constants(self.model, self.scene, self.domain, self.cell, self.dims)
 
     def _load_state(self, x, v, omega) -> None:
         ids = self._ids
@@ -182,19 +182,30 @@ class Simulator(Readout):
             self._reorder()
         self._rebuilds += 1
         md, s = self.model, self.state
-        neighbours.bin_particles(md, s)
-        s.status[st.NEIGHBOURS_NEEDED] = 0
         renumbered = self._old_slots is not None
         if renumbered:
             write_rows(s.old_slot, self._old_slots)
-        neighbours.build_lists(md, s, self.list_buffer, int(renumbered))
-        self._build_reverse()  # on overflow this grows the lists and comes back here
+        if self.serial:  # the same kernels' loops in the one kernel a serial scene compiles
+            self._serial_launch(0, kernels_step.REBUILD_FIRST, int(renumbered))
+        else:
+            neighbours.bin_particles(md, s)
+            s.status[st.NEIGHBOURS_NEEDED] = 0
+            neighbours.build_lists(md, s, self.list_buffer, int(renumbered))
+            neighbours.build_reverse(md, s, self.list_buffer)
+        self._grow_on_overflow()  # grows the lists and comes back here (old_slot still wanted)
         self._old_slots = None
 
     def _build_reverse(self) -> None:
         """Where each particle is the partner, from the current lists; grows them on overflow."""
+        if self.serial:
+            self._serial_launch(0, kernels_step.REVERSE_FIRST)
+        else:
+            neighbours.build_reverse(self.model, self.state, self.list_buffer)
+        self._grow_on_overflow()
+
+    def _grow_on_overflow(self) -> None:
+        """After a list build: on NEIGHBOUR_OVERFLOW, clear it and grow the lists to the count needed."""
         s = self.state
-        neighbours.build_reverse(self.model, s, self.list_buffer)
         status = s.status.to_numpy()
         if status[st.FLAGS] & st.NEIGHBOUR_OVERFLOW:
             s.status[st.FLAGS] = int(status[st.FLAGS]) & ~st.NEIGHBOUR_OVERFLOW
@@ -239,39 +250,6 @@ class Simulator(Readout):
         return np.lexsort((self._ids, key))
 
     # ----- stepping -----------------------------------------------------------------------
-    def _wall_kinds(self) -> WallKinds:
-        sc, imp = self.scene, self.scene.impeller
-        return WallKinds(floor=bool(sc.floor), shell=sc.shell is not None, lid=sc.shell is not None and sc.shell.lid,
-                         impeller=BLADE if isinstance(imp, Blade) else DISC if isinstance(imp, Disc)
-                         else MESH if isinstance(imp, MeshImpeller) else NONE,
-                         plate_angles=imp.plate_angles if isinstance(imp, Blade) else ())
-
-    def _load_constants(self) -> None:
-        """The 0-d Model fields: materials, wall geometry (a blade plate's box from Blade.box), gravity, guards, grid."""
-        sc, md = self.scene, self.model
-        for field, c in ((md.pp, sc.particle_particle), (md.pw, sc.particle_wall)):
-            k_t = c.k_n * c.k_t_ratio
-            field[None] = [c.k_n, 2 * c.zeta * math.sqrt(c.k_n), k_t, 2 * c.zeta * c.damping_t_ratio * math.sqrt(k_t), c.friction]
-        imp = sc.impeller
-        if isinstance(imp, Blade):
-            md.blade_lo[None], md.blade_hi[None] = (corner.tolist() for corner in imp.box)
-        geometry = np.zeros(WALL_SIZE)
-        if sc.shell is not None:
-            geometry[walls.SHELL_RADIUS] = sc.shell.radius
-            geometry[walls.LID_HEIGHT] = sc.shell.height
-        if isinstance(imp, Disc):
-            geometry[walls.DISC_RADIUS] = imp.radius
-        md.wall[None] = geometry.tolist()
-        md.gravity[None] = list(sc.gravity)
-        md.skin[None] = sc.skin
-        md.overlap_limit[None] = sc.overlap_limit
-        md.grid_lo[None] = self.domain[0].tolist()
-        md.grid_inv[None] = 1.0 / self.cell
-        md.grid_dims.from_numpy(self.dims.astype(np.int32))
-        md.count[None], md.cells[None] = sc.n, int(np.prod(self.dims))
-        md.domain_lo[None] = self.domain[0].tolist()
-        md.domain_hi[None] = self.domain[1].tolist()
-
     def impeller_args(self) -> tuple:
         """(dt [s], spin [rad/s], cos and sin of the impeller angle): the step kernel's arguments."""
         c = self.control
@@ -282,8 +260,7 @@ class Simulator(Readout):
         kernel that steps this scene (run with move = 0), so that no other one is compiled."""
         dt, spin, cos_a, sin_a = self.impeller_args()
         if self.serial:
-            trig = np.array([(cos_a, sin_a)], dtype=self._np_fp)
-            kernels_step.serial_steps(self.model, self.state, self.list_buffer, trig, dt, spin, 0.0, 0)
+            self._serial_launch(1, kernels_step.STEPS_ONLY, trig=np.array([(cos_a, sin_a)], dtype=self._np_fp), move=0)
         else:
             kernels_step.step(self.model, self.state, self.list_buffer, dt, spin, cos_a, sin_a, 0.0, 0)
 
@@ -338,8 +315,9 @@ class Simulator(Readout):
         self._count_steps(1, speed_limit, clock)
 
     def _serial_steps(self, n: int, speed_limit: float) -> None:
-        """n steps of a serial scene, up to SERIAL_BATCH a launch (kernels_step.serial_steps), each
-        launch ending early at a flag: the same steps, angles and flags as n launches of `step`."""
+        """n steps of a serial scene, up to SERIAL_BATCH a launch (kernels_step.serial_steps, which
+        rebuilds the lists itself but at a re-sort), each launch ending early at a flag: the same
+        steps, angles, rebuilds and flags as n launches of `step`."""
         c, clock = self.control, PhaseClock(None)
         while n > 0:
             k = min(n, SERIAL_BATCH)
@@ -349,12 +327,25 @@ class Simulator(Readout):
             trig = np.array([(math.cos(a), math.sin(a)) for a in angles[:k]], dtype=self._np_fp)
             done = 0
             while done < k:
-                ran = kernels_step.serial_steps(self.model, self.state, self.list_buffer, trig[done:], self.dt, c.spin,
-                                                speed_limit, 1)
+                ran, built = self._serial_launch(k - done, kernels_step.STEPS_ONLY, trig=trig[done:],
+                                                 speed_limit=speed_limit)
                 done += ran
                 c.angle = angles[done]
+                if built:
+                    self._rebuilds += built
+                    self._grow_on_overflow()
                 self._count_steps(ran, speed_limit, clock)
             n -= k
+
+    def _serial_launch(self, steps: int, first: int, renumbered: int = 0, trig=None, speed_limit: float = 0.0,
+                       move: int = 1) -> tuple[int, int]:
+        """One launch of kernels_step.serial_steps from the current list buffer; (steps, rebuilds) done."""
+        if trig is None:
+            trig = np.zeros((1, 2), self._np_fp)
+        ran, built = kernels_step.serial_steps(self.model, self.state, self.list_buffer, trig, steps, self.dt,
+                                               self.control.spin, speed_limit, move, self._rebuilds,
+                                               self.scene.reorder_every, first, renumbered)
+        return int(ran), int(built)
 
     def _count_steps(self, ran: int, speed_limit: float, clock: PhaseClock) -> None:
         """After `ran` steps: the step count and time, then the flags: an error raises SimulationError
