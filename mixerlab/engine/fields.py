@@ -30,17 +30,8 @@ def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
     return f
 
 
-def read_rows(field, n: int, axis: int = 0) -> np.ndarray:
-    """The first n rows along `axis` of a field with room for more: the particles in use, as numpy."""
-    return field.to_numpy()[(slice(None),) * axis + (slice(0, n),)]
-
-
-def write_rows(field, a: np.ndarray, axis: int = 0) -> None:
-    """Write a into the first a.shape[axis] rows along `axis` of field; the rows past them become 0."""
-    a = np.asarray(a)
-    full = np.zeros(field.shape + a.shape[len(field.shape):], a.dtype)  # a vector field's components last
-    full[(slice(None),) * axis + (slice(0, a.shape[axis]),)] = a
-    field.from_numpy(full)
+# the State fields that number particles along axis 1: the double-buffered lists (2, N, ...)
+LIST_AXIS = {"nbr": 1, "nbr_n": 1, "xi": 1}
 
 
 @ti.data_oriented
@@ -230,8 +221,3 @@ class MeshSlots:
         self.slots = slots
         self.xi, self.point = _new(fb, fp, (n, slots), 3), _new(fb, fp, (n, slots), 3)
         self.active, self.dropped = _new(fb, ti.i32, (n, slots)), _new(fb, ti.i32, (n,))
-
-    def clear(self) -> None:
-        """Forget every contact and zero the dropped counts."""
-        for name in self.PER_PARTICLE:
-            getattr(self, name).fill(0)

@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 import taichi as ti
 
-from mixerlab.engine import runtime
+from mixerlab.engine import bulk, runtime
 
 KEEP = 3
 KEEP_BYTES = 512 * 2**20
@@ -56,8 +56,7 @@ def take(key: tuple, build: Callable[[], FieldSet]) -> FieldSet:
         fs.generation = key[0]
         fs.nbytes = sum(_nbytes(f) for f in _fields(fs.model) + _fields(fs.state))
         return fs
-    for f in _fields(found.model) + _fields(found.state):
-        f.fill(0)
+    bulk.zero(found, tuple(_fields(found.model) + _fields(found.state)))
     return found
 
 

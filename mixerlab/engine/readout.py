@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from mixerlab.engine import runtime
+from mixerlab.engine import bulk, runtime
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control, read_rows, write_rows
+from mixerlab.engine.fields import LIST_AXIS, Control
 from mixerlab.engine.saved_lists import half_lists, slots_needed
 from mixerlab.model.frame import Frame
 from mixerlab.kernels import status as st
@@ -27,15 +27,10 @@ class Readout:
 
     def frame(self) -> Frame:
         """A Frame of numpy copies, particles in scene order."""
-        s = self.state
         order = self._scene_order()
-
-        def scene_order(field):
-            return self._rows(field)[order]
-
-        return Frame(t=self.t, step=self.steps, x=scene_order(s.x), v=scene_order(s.v),
-                     omega=scene_order(s.omega), radius=self.scene.radius.copy(), labels=self.labels.copy(),
-                     impeller_angle=self.control.angle, rpm=self.control.rpm)
+        x, v, omega = (a[order] for a in self._read(self.state, "x", "v", "omega").values())
+        return Frame(t=self.t, step=self.steps, x=x, v=v, omega=omega, radius=self.scene.radius.copy(),
+                     labels=self.labels.copy(), impeller_angle=self.control.angle, rpm=self.control.rpm)
 
     def diagnostics(self) -> dict:
         """kinetic_energy [J] (translational + rotational), potential_energy [J] (gravity, zero at
@@ -46,9 +41,9 @@ class Readout:
         s = self.state
         m = self.scene.mass[self._ids]
         r = self.scene.radius[self._ids]
-        v, w = self._rows(s.v).astype(np.float64), self._rows(s.omega).astype(np.float64)
+        x, v, w = (a.astype(np.float64) for a in self._read(s, "x", "v", "omega").values())
         ke = 0.5 * float(np.sum(m * np.sum(v * v, axis=1))) + 0.5 * float(np.sum(0.4 * m * r * r * np.sum(w * w, axis=1)))
-        pe = -float(np.sum(m * (self._rows(s.x).astype(np.float64) @ np.asarray(self.scene.gravity, float))))
+        pe = -float(np.sum(m * (x @ np.asarray(self.scene.gravity, float))))
         return {
             "kinetic_energy": ke,
             "potential_energy": pe,
@@ -74,8 +69,7 @@ class Readout:
         work = float(s.work.to_numpy().sum())
         elapsed = (self.steps - self._means_step) * self.dt
         self._work_taken += work
-        s.work.fill(0)
-        s.angular_impulse.fill(0)
+        bulk.fill(s, {"work": 0, "angular_impulse": 0})
         self._means_step = self.steps
         return (impulse / elapsed, work / elapsed) if elapsed > 0 else (0.0, 0.0)
 
@@ -150,46 +144,40 @@ class Readout:
         """Give the fields back (engine/pool.py keeps them for the next Simulator of these shapes)."""
         self._release()
 
-    def _rows(self, field, axis: int = 0) -> np.ndarray:
-        """A per-particle field's rows of the particles in use (along `axis`: 1 for the lists' (2, N, ...))."""
-        return read_rows(field, self.scene.n, axis)
+    def _read(self, holder, *names: str) -> dict:
+        """{name: the rows in use} of several fields of holder (State, Model or a part), in one launch."""
+        return bulk.read(holder, names, self.scene.n, tuple(LIST_AXIS.get(k, 0) for k in names))
+
+    def _write(self, holder, arrays: dict) -> None:
+        """Write {name: rows} into holder's fields in one launch; the rows past them become 0."""
+        bulk.write(holder, arrays, self.scene.n, tuple(LIST_AXIS.get(k, 0) for k in arrays))
 
     def _state_arrays(self) -> dict:
         s = self.state
-        arrays = {name: self._rows(getattr(s, name)) for name in ("x", "v", "omega", "x_ref", "xi_wall", "work",
-                                                                  "angular_impulse")}
-        arrays.update({name: self._rows(getattr(s, name), 1) for name in ("nbr", "nbr_n", "xi")})
+        mesh = tuple(f"mesh.{name}" for name in s.mesh.PER_PARTICLE) if hasattr(s, "mesh") else ()
+        arrays = self._read(s, "x", "v", "omega", "x_ref", "xi_wall", "work", "angular_impulse", "nbr", "nbr_n", "xi", *mesh)
+        arrays = {k.replace(".", "_"): a for k, a in arrays.items()}  # a mesh impeller's contact slots: mesh_xi, ...
         arrays["impeller_work"] = np.array(self._work_taken)
         arrays["max_overlap"] = np.array(self.max_overlap())
-        if hasattr(s, "mesh"):  # a mesh impeller's contact slots
-            arrays.update({f"mesh_{name}": self._rows(getattr(s.mesh, name)) for name in s.mesh.PER_PARTICLE})
         return arrays
 
     def _restore(self, saved: dict) -> None:
-        s = self.state
-        for name in ("x", "v", "omega", "x_ref", "xi_wall"):
-            write_rows(getattr(s, name), saved[name])
-        write_rows(s.nbr_n, saved["nbr_n"], 1)
+        s, n = self.state, self.scene.n
+        rows = {name: saved[name] for name in ("x", "v", "omega", "x_ref", "xi_wall", "nbr_n")}
         self._work_taken = float(saved.get("impeller_work", 0.0))
         self._overlap_taken = float(saved.get("max_overlap", 0.0))
         for name in ("work", "angular_impulse"):  # absent from states saved before the torque was kept
-            if name in saved:
-                write_rows(getattr(s, name), saved[name])
-            else:
-                getattr(s, name).fill(0)
-        s.worst.fill(0)
+            rows[name] = saved[name] if name in saved else np.zeros(n)
+        rows["worst"] = np.zeros(n, self._np_fp)
         for name, dtype in (("nbr", np.int32), ("xi", self._np_fp)):  # (2, n, K', ...) cut or padded to the K slots
             field, have = getattr(s, name), saved[name]
-            full = np.zeros(field.shape + have.shape[3:], dtype)
+            rows[name] = np.zeros((2, min(n, field.shape[1]), field.shape[2]) + have.shape[3:], dtype)
             k = min(have.shape[2], field.shape[2])
-            full[:, :have.shape[1], :k] = have[:, :, :k]
-            field.from_numpy(full)
-        s.touch.fill(-1)  # every slot may hold a spring
-        s.wall_touch.fill(-1)
+            rows[name][:, :have.shape[1], :k] = have[:, :, :k]
         if hasattr(s, "mesh"):  # a state saved without a mesh (another impeller) starts with no mesh contacts
             for name in s.mesh.PER_PARTICLE:
-                field = getattr(s.mesh, name)
-                if f"mesh_{name}" in saved and saved[f"mesh_{name}"].shape == self._rows(field).shape:
-                    write_rows(field, saved[f"mesh_{name}"])
-                else:
-                    field.fill(0)
+                shape = bulk.rows_shape(getattr(s.mesh, name), n)
+                kept = saved.get(f"mesh_{name}")
+                rows[f"mesh.{name}"] = kept if kept is not None and kept.shape == shape else np.zeros(shape)
+        self._write(s, rows)
+        bulk.fill(s, {"touch": -1, "wall_touch": -1})  # every slot may hold a spring

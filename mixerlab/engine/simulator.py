@@ -16,12 +16,11 @@ import weakref
 import numpy as np
 import taichi as ti
 
-from mixerlab.engine import pool, runtime
+from mixerlab.engine import bulk, pool, runtime
 from mixerlab.model.budget import CELLS_LEAST, MAX_CELLS, capacity, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import (Control, MeshModel, MeshSlots, Model, State, WallForces, load_constants,
-                                    wall_kinds, write_rows)
+from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces, load_constants, wall_kinds
 from mixerlab.engine.phase_clock import PhaseClock
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
@@ -98,12 +97,8 @@ class Simulator(Readout):
         self._force_pass()
         worst = self.take_max_overlap()
         k = int(s.status[st.PARTICLE])
-        for history in (s.xi, s.xi_wall):
-            history.fill(0)
-        if isinstance(self.scene.impeller, MeshImpeller):
-            s.mesh.clear()
-        s.work.fill(0)
-        s.angular_impulse.fill(0)
+        mesh = [f"mesh.{name}" for name in MeshSlots.PER_PARTICLE] if isinstance(self.scene.impeller, MeshImpeller) else []
+        bulk.fill(s, dict.fromkeys(["xi", "xi_wall", "work", "angular_impulse", *mesh], 0))
         s.status[st.FLAGS] = 0
         s.status[st.PARTICLE] = st.NO_PARTICLE
         if worst > self.scene.overlap_limit:
@@ -154,15 +149,14 @@ class Simulator(Readout):
         ids = self._ids
         m, r = scene.mass[ids], scene.radius[ids]
         md = self.model
-        for field, a in ((md.radius, r), (md.mass, m), (md.inv_mass, 1.0 / m), (md.inv_inertia, 1.0 / (0.4 * m * r * r))):
-            write_rows(field, a.astype(self._np_fp))
+        per = {"radius": r, "mass": m, "inv_mass": 1.0 / m, "inv_inertia": 1.0 / (0.4 * m * r * r)}
+        self._write(md, {name: a.astype(self._np_fp) for name, a in per.items()})
         load_constants(self.model, self.scene, self.domain, self.cell, self.dims)
 
     def _load_state(self, x, v, omega) -> None:
         ids = self._ids
         s = self.state
-        for field, a in ((s.x, x), (s.v, v), (s.omega, omega)):
-            write_rows(field, a[ids].astype(self._np_fp))
+        self._write(s, {name: a[ids].astype(self._np_fp) for name, a in (("x", x), ("v", v), ("omega", omega))})
         s.status.fill(0)
         s.status[st.PARTICLE] = st.NO_PARTICLE
 
@@ -184,7 +178,7 @@ class Simulator(Readout):
         md, s = self.model, self.state
         renumbered = self._old_slots is not None
         if renumbered:
-            write_rows(s.old_slot, self._old_slots)
+            self._write(s, {"old_slot": self._old_slots})
         if self.serial:  # the same kernels' loops in the one kernel a serial scene compiles
             self._serial_launch(0, kernels_step.REBUILD_FIRST, int(renumbered))
         else:
@@ -228,16 +222,14 @@ class Simulator(Readout):
         The particle arrays are permuted here; the lists keep the old numbers until the build
         that follows, which finds each pair's spring through old_slot (new slot -> old slot)."""
         s = self.state
-        perm = self._cell_order(self._rows(s.x).astype(np.float64))
+        perm = self._cell_order(self._read(s, "x")["x"].astype(np.float64))
         if np.array_equal(perm, np.arange(len(perm))):
             return
-        fields = [getattr(s, name) for name in ("x", "v", "omega", "x_ref", "xi_wall", "wall_touch", "worst", "work",
-                                                "angular_impulse")]
+        names = ["x", "v", "omega", "x_ref", "worst", "work", "angular_impulse"]
+        names += ["xi_wall", "wall_touch"] if self.friction else []  # not the frictionless scene's one-row stand-ins
         if isinstance(self.scene.impeller, MeshImpeller):
-            fields += [getattr(s.mesh, name) for name in MeshSlots.PER_PARTICLE]
-        for field in fields:
-            if field.shape[0] > 1:  # not the frictionless scene's one-row stand-ins
-                write_rows(field, self._rows(field)[perm])
+            names += [f"mesh.{name}" for name in MeshSlots.PER_PARTICLE]
+        self._write(s, {name: a[perm] for name, a in self._read(s, *names).items()})
         self._ids = self._ids[perm]
         self._load_model(self.scene)
         old = perm if self._old_slots is None else self._old_slots[perm]  # lists still numbered before a pending renumbering
@@ -365,8 +357,9 @@ class Simulator(Readout):
     def _readback(self) -> Readback:
         """The state a diagnosis reads (engine/diagnosis.py), as numpy."""
         s, b = self.state, self.list_buffer
-        return Readback(self.scene, s.status.to_numpy(), self._rows(s.x), self._rows(s.v), self._ids,
-                        self._rows(s.nbr, 1)[b], self._rows(s.nbr_n, 1)[b], self.t, self.steps, self.dt, self.t_c, self.domain, self.max_overlap())
+        x, v, nbr, nbr_n = self._read(s, "x", "v", "nbr", "nbr_n").values()
+        return Readback(self.scene, s.status.to_numpy(), x, v, self._ids, nbr[b], nbr_n[b], self.t, self.steps, self.dt,
+                        self.t_c, self.domain, self.max_overlap())
 
     def forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Force [N] and torque [N m] on each particle (scene order) at the current state, without stepping.
@@ -375,7 +368,8 @@ class Simulator(Readout):
         """
         self._force_pass()
         order = self._scene_order()
-        return self._rows(self.state.force)[order], self._rows(self.state.torque)[order]
+        force, torque = self._read(self.state, "force", "torque").values()
+        return force[order], torque[order]
 
     def neighbour_rows(self, brute_force: bool = False) -> list[np.ndarray]:
         """Each particle's Verlet-list partners (scene indices, sorted; both particles of a pair),
@@ -386,7 +380,7 @@ class Simulator(Readout):
             s.xi.fill(0)
             s.touch.fill(-1)
             self._build_reverse()
-        nbr, nbr_n = self._rows(s.nbr, 1)[self.list_buffer], self._rows(s.nbr_n, 1)[self.list_buffer]
+        nbr, nbr_n = (a[self.list_buffer] for a in self._read(s, "nbr", "nbr_n").values())
         rows, slots = np.nonzero(np.arange(nbr.shape[1])[None, :] < nbr_n[:, None])
         a, b = self._ids[rows], self._ids[nbr[rows, slots]]
         owner, partner = np.concatenate([a, b]), np.concatenate([b, a])
