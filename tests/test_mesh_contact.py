@@ -14,7 +14,7 @@ import trimesh
 
 from mixerlab.kernels import mesh as kernel_mesh
 from mixerlab.kernels.law import spring_dashpot
-from mixerlab.engine import runtime
+from mixerlab.engine import bulk, runtime
 from mixerlab.engine.fields import MeshModel, MeshSlots
 from mixerlab.kernels.mesh import mesh_sum
 from mixerlab.kernels.walls import blade_contact
@@ -29,6 +29,11 @@ B_N, B_T = 2 * 0.3 * math.sqrt(K_N), 2 * 0.3 * math.sqrt(K_T)
 PLATE_LO, PLATE_HI = (0.004, -0.0025, 0.001), (0.05, 0.0025, 0.021)  # a plate's box (along, across, height) [m]
 FAR = 10.0  # [m] parks unused probe particles away from every surface
 REL = 1e-4  # see the module docstring
+
+
+def forget(hist: MeshSlots) -> None:
+    """Every mesh contact of hist forgotten, the dropped counts zeroed."""
+    bulk.fill(hist, dict.fromkeys(MeshSlots.PER_PARTICLE, 0))
 
 
 class Probe:
@@ -87,7 +92,7 @@ def rt():
         def mesh(self, x, mesh, v=None, omega=None, spin=0.0, angle=0.0, hist=None, clear=True):
             hist = hist or self.hist
             if clear:
-                hist.clear()
+                forget(hist)
             self.probe.load(x, v, omega)
             _mesh_kernel(self.probe, mesh, hist, spin, math.cos(angle), math.sin(angle))
             out = self.probe.read(len(x))
@@ -273,7 +278,7 @@ def test_spring_survives_shared_edges(rt, patches):
     ends = np.array([SQUARE + [0.9 * SIDE, 0.1 * SIDE], GRID + [0.9 * SIDE, 0.9 * SIDE], FAN + [0.4 * SIDE, 0.0]])
     direction = (ends - starts) / np.linalg.norm(ends - starts, axis=1, keepdims=True)
     v = speed * direction @ FRAME[:, :2].T
-    rt.hist.clear()
+    forget(rt.hist)
     for k in range(steps):
         uw = starts + (ends - starts) * k / (steps - 1)
         got = rt.mesh(in_plane(uw, 0.8 * R), patches, v=v, clear=False)

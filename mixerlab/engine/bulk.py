@@ -60,7 +60,7 @@ class Rows:
     def read(self, n: int) -> list[np.ndarray]:
         """Each field's first rows along its axis, as numpy arrays (a vector's components last)."""
         rows, shapes, sizes, offsets, buffers = self._layout(n)
-        self._pack(rows, offsets, *buffers)
+        self._move(True, rows, offsets, *buffers)
         return [buffers[k][o:o + size].reshape(shape) for k, o, size, shape in zip(self.kinds, offsets, sizes, shapes)]
 
     def write(self, n: int, arrays) -> None:
@@ -71,39 +71,43 @@ class Rows:
             if a.shape != shape:
                 raise ValueError(f"an array of shape {a.shape} for rows of shape {shape}")
             buffers[k][o:o + size] = a.ravel()
-        self._unpack(rows, offsets, *buffers)
+        self._move(False, rows, offsets, *buffers)
 
     @ti.kernel
-    def _pack(self, rows: ti.types.ndarray(ndim=1), offsets: ti.types.ndarray(ndim=1), b0: ti.types.ndarray(ndim=1),
-              b1: ti.types.ndarray(ndim=1), b2: ti.types.ndarray(ndim=1)):
+    def _move(self, out: ti.template(), rows: ti.types.ndarray(ndim=1), offsets: ti.types.ndarray(ndim=1),
+              b0: ti.types.ndarray(ndim=1), b1: ti.types.ndarray(ndim=1), b2: ti.types.ndarray(ndim=1)):
+        """out: each field's rows in use into its buffer (b0 f32, b1 i32, b2 f64) at its offset; else the
+        buffers into the fields, and the rows past them zeroed."""
         for e in ti.static(range(len(self.fields))):
             f, axis, kind, vec = ti.static(self.fields[e], self.axes[e], self.kinds[e], self.vectors[e])
             buf = ti.static((b0, b1, b2)[kind])
             for I in ti.grouped(f):
                 if I[axis] < rows[e]:
                     at = offsets[e] + _flat(I, axis, rows[e], f.shape) * ti.static(max(vec, 1))
-                    if ti.static(vec):
-                        for c in ti.static(range(vec)):
-                            buf[at + c] = f[I][c]
+                    if ti.static(out):
+                        _to_buffer(f, I, buf, at, vec)
                     else:
-                        buf[at] = f[I]
-
-    @ti.kernel
-    def _unpack(self, rows: ti.types.ndarray(ndim=1), offsets: ti.types.ndarray(ndim=1), b0: ti.types.ndarray(ndim=1),
-                b1: ti.types.ndarray(ndim=1), b2: ti.types.ndarray(ndim=1)):
-        for e in ti.static(range(len(self.fields))):
-            f, axis, kind, vec = ti.static(self.fields[e], self.axes[e], self.kinds[e], self.vectors[e])
-            buf = ti.static((b0, b1, b2)[kind])
-            for I in ti.grouped(f):
-                if I[axis] < rows[e]:
-                    at = offsets[e] + _flat(I, axis, rows[e], f.shape) * ti.static(max(vec, 1))
-                    if ti.static(vec):
-                        for c in ti.static(range(vec)):
-                            f[I][c] = buf[at + c]
-                    else:
-                        f[I] = buf[at]
-                else:
+                        _from_buffer(f, I, buf, at, vec)
+                elif ti.static(not out):
                     f[I] = ti.zero(f[I])
+
+
+@ti.func
+def _to_buffer(f: ti.template(), I, buf: ti.template(), at, vec: ti.template()):
+    if ti.static(vec):
+        for c in ti.static(range(vec)):
+            buf[at + c] = f[I][c]
+    else:
+        buf[at] = f[I]
+
+
+@ti.func
+def _from_buffer(f: ti.template(), I, buf: ti.template(), at, vec: ti.template()):
+    if ti.static(vec):
+        for c in ti.static(range(vec)):
+            f[I][c] = buf[at + c]
+    else:
+        f[I] = buf[at]
 
 
 @ti.data_oriented
