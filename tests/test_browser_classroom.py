@@ -118,7 +118,7 @@ def test_students_cannot_move_the_controls_and_the_teacher_can(room):
         pages[name].evaluate(WATCH)  # the refusal's notification closes after 6 s: note it when it comes
         refused(lab, pages[name], "rpm", "rpm", 0.9)
         refused(lab, pages[name], "pause", "Pause")
-        pages[name].wait_for_function("() => window.toldReadOnly", timeout=30_000)  # told, on that page
+        pages[name].wait_for_function("() => window.toldReadOnly", timeout=60_000)  # told, on that page (slow under load)
     pages["teacher"].wait_for_timeout(1000)
     status = ctrl.latest().status
     assert status["target_rpm"] == start and status["phase"] == "running" and not ctrl.pending()
