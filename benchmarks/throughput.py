@@ -27,7 +27,7 @@ import taichi as ti
 from taichi.lang.util import to_numpy_type
 
 from mixerlab import Scene, Simulator
-from mixerlab.settings.config import Config, ParticlesConfig, ShellConfig
+from mixerlab.settings.config import Config, GuardsConfig, ParticlesConfig, ShellConfig
 from mixerlab.io import load_checkpoint, save_checkpoint
 from mixerlab.model.geometry import Blade, MeshImpeller
 from mixerlab.model.mesh import ImpellerMesh
@@ -39,9 +39,14 @@ RADIUS, PARTICLES = 0.0375, 35000  # [m] the shell of the 35 000-particle bed
 
 def bench_scene(particles: int) -> Scene:
     """The bed of `particles` in a shell of radius 37.5 mm sqrt(particles / 35 000), 80 mm tall: the
-    same depth (about 23 mm) at every size; the blade's tip 2 mm from the wall."""
+    same depth (about 23 mm) at every size; the blade's tip 2 mm from the wall. A speed bench, not a
+    physics run: the blade starts at 100 rpm from rest, and at 130 000 particles (R = 72 mm, tip 0.76 m/s)
+    a sphere pinched in the 2 mm wall gap overlapped 10 % within 50 steps and 15 % within 140
+    (2026-12-24), so the overlap guard is at its highest allowed limit (50 %); the guards still run
+    (their cost is part of the step)."""
     radius = RADIUS * (particles / PARTICLES) ** 0.5
-    config = Config(shell=ShellConfig(radius_m=radius, height_m=0.08), particles=ParticlesConfig(count=particles))
+    config = Config(shell=ShellConfig(radius_m=radius, height_m=0.08), particles=ParticlesConfig(count=particles),
+                    guards=GuardsConfig(max_overlap_fraction=0.5))
     return Scene.from_config(config).replace(dt=DT, rpm=100.0)
 
 
