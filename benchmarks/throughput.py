@@ -41,7 +41,7 @@ def bench_scene(particles: int) -> Scene:
     """The bed of `particles` in a shell of radius 37.5 mm sqrt(particles / 35 000), 80 mm tall: the
     same depth (about 23 mm) at every size; the blade's tip 2 mm from the wall. A speed bench, not a
     physics run: the blade starts at 100 rpm from rest, and at 130 000 particles (R = 72 mm, tip 0.76 m/s)
-    a sphere pinched in the 2 mm wall gap overlapped 10 % within 50 steps and 15 % within 140
+    a sphere pinched in the 2 mm wall gap overlapped 10 % 162 steps after it started and 15 % after 254
     (2026-12-24), so the overlap guard is at its highest allowed limit (50 %); the guards still run
     (their cost is part of the step)."""
     radius = RADIUS * (particles / PARTICLES) ** 0.5

@@ -21,7 +21,7 @@ import taichi as ti
 
 from mixerlab.engine import bulk, runtime
 
-KEEP = 8  # a pool of 3 lost 16 of the 79 in-process field sets a CI run built to eviction (docs/PERFORMANCE.md)
+KEEP = 8  # a pool of 3 lost 15 of the 79 in-process field sets a CI run built to eviction (docs/PERFORMANCE.md)
 KEEP_BYTES = 512 * 2**20
 
 
