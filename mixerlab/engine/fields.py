@@ -30,6 +30,26 @@ def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
     return f
 
 
+def _together(fb: ti.FieldsBuilder, dtype, shape: tuple, *sizes: int) -> list:
+    """Fields of one shape side by side in one dense SNode (sizes: 0 a scalar, k a k-vector): row i of
+    each lies next to the others' row i (an array of structures), so a kernel reading one particle's or
+    one slot's values reads one cache line, not one a field."""
+    fs = [ti.Vector.field(k, dtype) if k else ti.field(dtype) for k in sizes]
+    fb.dense({1: ti.i, 2: ti.ij, 3: ti.ijk}[len(shape)], shape).place(*fs)
+    return fs
+
+
+class Partners:
+    """What a contact reads of its partner, one structure a particle: radius, mass, inv_mass, inv_inertia
+    (Model's) and x, v, omega (State's) side by side. With rf and rc side by side too, the 130 000-sphere
+    bench bed at 2 threads ran 1.13x (median of 4 alternating rounds) the one-field-each layout
+    (docs/PERFORMANCE.md, "Fields side by side", 2026-12-24)."""
+
+    def __init__(self, fb: ti.FieldsBuilder, n: int, fp):
+        (self.radius, self.mass, self.inv_mass, self.inv_inertia,
+         self.x, self.v, self.omega) = _together(fb, fp, (n,), 0, 0, 0, 0, 3, 3, 3)
+
+
 # the State fields that number particles along axis 1: the double-buffered lists (2, N, ...)
 LIST_AXIS = {"nbr": 1, "nbr_n": 1, "xi": 1}
 
@@ -45,10 +65,10 @@ class Model:
     ends (N and C are the room the fields have). Compiled into the kernels: friction, guards, walls
     (WallKinds), serial (every loop on the calling thread)."""
 
-    def __init__(self, fb: ti.FieldsBuilder, n: int, fp, friction: bool, guards: bool, walls: WallKinds,
+    def __init__(self, fb: ti.FieldsBuilder, partners: Partners, fp, friction: bool, guards: bool, walls: WallKinds,
                  serial: bool):
-        for name in ("radius", "mass", "inv_mass", "inv_inertia"):
-            setattr(self, name, _field(fb, fp, (n,)))
+        self.radius, self.mass, self.inv_mass, self.inv_inertia = (partners.radius, partners.mass, partners.inv_mass,
+                                                                   partners.inv_inertia)
         for name, size in (("pp", 5), ("pw", 5), ("wall", WALL_SIZE), ("blade_lo", 3), ("blade_hi", 3), ("gravity", 3),
                            ("grid_lo", 3), ("domain_lo", 3), ("domain_hi", 3)):
             setattr(self, name, _field(fb, fp, (), size))
@@ -101,7 +121,7 @@ class State:
     x_ref (N, 3) positions at the last rebuild; half neighbour lists (each pair in one row) nbr (2, N, K),
     nbr_n (2, N) and their tangential springs xi (2, N, K, 3) [m] (double-buffered); where each
     particle is the partner, rev (N, K) and rev_n (N,), and each slot's place there rpos (N, K); the
-    pair force and n x f delivered there, rf, rc (N, K, 3) [N];
+    pair force and n x f delivered there, rf, rc (N, K, 3) [N] (side by side);
     xi_wall (N, W, 3) [m] per wall slot; touch (N, ceil(K/32)), wall_touch (N,) int32 bits of the
     slots that touched at the last pass (kernels/contacts.py);
     cell list arrays; old_slot (N,) after a reorder, each slot's number in the lists until the next
@@ -111,8 +131,10 @@ class State:
     and angular_impulse (N,) float64 the impeller torque of its contacts (kernels/walls.py) summed
     times dt [N m s], both since the host last took them."""
 
-    def __init__(self, fb: ti.FieldsBuilder, n: int, slots: int, wall_slots: int, cells: int, friction: bool, fp):
-        for name in ("x", "v", "omega", "force", "torque", "x_ref"):
+    def __init__(self, fb: ti.FieldsBuilder, partners: Partners, n: int, slots: int, wall_slots: int, cells: int,
+                 friction: bool, fp):
+        self.x, self.v, self.omega = partners.x, partners.v, partners.omega
+        for name in ("force", "torque", "x_ref"):
             setattr(self, name, _field(fb, fp, (n,), 3))
         self.nbr = _field(fb, ti.i32, (2, n, slots))
         self.nbr_n = _field(fb, ti.i32, (2, n))
@@ -123,8 +145,7 @@ class State:
         self.rev = _field(fb, ti.i32, (n, slots))
         self.rev_n = _field(fb, ti.i32, (n,))
         self.rpos = _field(fb, ti.i32, (n, slots))
-        self.rf = _field(fb, fp, (n, slots), 3)
-        self.rc = _field(fb, fp, (n, slots), 3)
+        self.rf, self.rc = _together(fb, fp, (n, slots), 3, 3)
         self.wall_touch = _field(fb, ti.i32, (n,) if friction else (1,))
         self.particle_cell = _field(fb, ti.i32, (n,))
         self.cell_particles = _field(fb, ti.i32, (n,))

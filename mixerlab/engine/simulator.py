@@ -20,7 +20,7 @@ from mixerlab.engine import bulk, pool, runtime
 from mixerlab.model.budget import CELLS_LEAST, MAX_CELLS, capacity, neighbour_slots
 from mixerlab.engine.diagnosis import Readback, diagnose, overlap_partner
 from mixerlab.engine.errors import SimulationError
-from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, State, WallForces, load_constants, wall_kinds
+from mixerlab.engine.fields import Control, MeshModel, MeshSlots, Model, Partners, State, WallForces, load_constants, wall_kinds
 from mixerlab.engine.phase_clock import PhaseClock
 from mixerlab.engine.readout import Readout
 from mixerlab.settings.config import Config, ConfigError
@@ -130,8 +130,9 @@ class Simulator(Readout):
 
         def build() -> pool.FieldSet:
             fb = ti.FieldsBuilder()
-            model = Model(fb, n, self.fp, self.friction, self.scene.guards, walls_kind, self.serial)
-            state = State(fb, n, slots, 3 + self.plates, cells, self.friction, self.fp)
+            partners = Partners(fb, n, self.fp)
+            model = Model(fb, partners, self.fp, self.friction, self.scene.guards, walls_kind, self.serial)
+            state = State(fb, partners, n, slots, 3 + self.plates, cells, self.friction, self.fp)
             if mesh:
                 model.mesh = MeshModel(imp.mesh, self._mesh_grid, self.fp, fb)
                 state.mesh = MeshSlots(n, self.fp, fb=fb)
