@@ -42,8 +42,8 @@ def _together(fb: ti.FieldsBuilder, dtype, shape: tuple, *sizes: int) -> list:
 class Partners:
     """What a contact reads of its partner, one structure a particle: radius, mass, inv_mass, inv_inertia
     (Model's) and x, v, omega (State's) side by side. With rf and rc side by side too, the 130 000-sphere
-    bench bed at 2 threads ran 1.13x (median of 4 alternating rounds) the one-field-each layout
-    (docs/PERFORMANCE.md, "Fields side by side", 2026-12-24)."""
+    bench bed at 2 threads ran 1.13x (median of 4 alternating rounds) the one-field-each layout, the
+    35 000 one 1.03x (docs/PERFORMANCE.md, "Fields side by side", 2026-12-24)."""
 
     def __init__(self, fb: ti.FieldsBuilder, n: int, fp):
         (self.radius, self.mass, self.inv_mass, self.inv_inertia,
