@@ -61,3 +61,19 @@ def test_collect_appends_a_second_sweeps_runs_and_replaces_a_rerun(tmp_path, mon
     runs = sorted((r["settings"]["impeller.blade_height_m"], r["seed"]) for r in data["records"])
     assert runs == [(0.01, 1), (0.02, 1), (0.02, 2)]
     assert geometry.collect(sweep("third", [(0.015, 1)]), out) == 1  # without --append: that sweep alone
+
+
+def test_a_disc_runs_record_carries_the_rigid_core_targets(tmp_path, monkeypatch):
+    """The disc's screen is judged on Fig. 4's core as well: its omega over omega_D and how far out it turns rigidly."""
+    from test_targets import analysis
+
+    from mixerlab.report import measures
+
+    disc = analysis("disc", percent_mixed_at=lambda c, rev=13.0: {"quadrants": 65.0, "annuli": 7.0}[c],
+                    summary=lambda: {"mixing_constant_per_rev": {"quadrants": 0.3, "annuli": 0.01},
+                                     "settled_bed_depth_m": 0.025, "max_overlap_fraction": 0.02})
+    monkeypatch.setattr(measures, "analyze_run", lambda path, regions="cells": disc)
+    record = geometry.measure(tmp_path / "disc.h5")
+    assert record["core_omega_ratio"] == 1.0  # omega_D over 0.1-0.5 R in the analysis
+    assert abs(record["core_extent_R"] - 0.525) < 1e-9  # the first bin outside omega_D's 10 % band
+    assert np.isnan(record["centroid_plateau_R"])  # a blade target: not the disc's

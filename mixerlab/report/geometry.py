@@ -35,7 +35,9 @@ MEASURES = (  # (key in a record, label, unit)
     ("oscillation_ratio", "CoV oscillation / rotation rate", ""),
     ("rate_peak_rev", "quadrant rate peak", "rev"),
     ("centroid_plateau_R", "centroid plateau, rev 5-8", "R"),
-    ("score", "score against the paper (blade targets)", ""),
+    ("core_omega_ratio", "disc core omega / omega_D, 0.1-0.5 R", ""),
+    ("core_extent_R", "disc rigid core extent", "R"),
+    ("score", "score against the paper (its impeller's targets)", ""),
 )
 TORNADO = ("quadrants_6", "annuli_6", "k_annuli")
 REFERENCE = "reference"
@@ -61,6 +63,8 @@ def measure(path: Path) -> dict:
         "oscillation_ratio": values.get("blade CoV oscillation / rotation rate", math.nan),
         "rate_peak_rev": values.get(f"{cells.impeller} quadrant mixing rate peak [rev]", math.nan),
         "centroid_plateau_R": values.get("blade centroid plateau, rev 5-8 [R]", math.nan),
+        "core_omega_ratio": values.get("disc core omega / omega_D, 0.1-0.5 R", math.nan),
+        "core_extent_R": values.get("disc rigid core extent [R]", math.nan),
         "score": score(rows),
         "settled_bed_depth_m": summary["settled_bed_depth_m"], "max_overlap_fraction": summary["max_overlap_fraction"],
     }
