@@ -22,11 +22,10 @@ from mixerlab.settings.units import rpm_to_rad_s
 
 def _field(fb: ti.FieldsBuilder, dtype, shape=(), vector: int = 0):
     """A field placed in `fb` (freed with it); shape () is a 0-d field."""
-    f = ti.Vector.field(vector, dtype) if vector else ti.field(dtype)
     if shape:
-        fb.dense({1: ti.i, 2: ti.ij, 3: ti.ijk}[len(shape)], shape).place(f)
-    else:
-        fb.place(f)
+        return _together(fb, dtype, shape, vector)[0]
+    f = ti.Vector.field(vector, dtype) if vector else ti.field(dtype)
+    fb.place(f)
     return f
 
 
