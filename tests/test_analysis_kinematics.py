@@ -134,3 +134,19 @@ def test_core_layers_of_a_bed_rolling_on_its_first_layer():
     halves = [slice(0, 10000), slice(10000, None)]
     pooled = core_layer_profile([x[h] for h in halves], [v[h] for h in halves], [w[h] for h in halves], R, d, 5)
     assert np.allclose(pooled[0][:4], omega[:4], rtol=1e-12) and (pooled[2] == counts).all()
+
+
+def test_the_beds_bulk_rotation_is_its_particles_mean_angular_velocity():
+    """RunAnalysis.bulk_omega_ratio from the binned profile equals the brute-force mean of every
+    particle's omega_z over the impeller's omega (the paper's "bulk circulation rate", line 151)."""
+    from types import SimpleNamespace
+
+    from mixerlab.report.measures import RunAnalysis
+
+    x = disc_points(20000, np.random.default_rng(5))
+    s = np.hypot(x[:, 0], x[:, 1]) / R
+    v = np.column_stack([-x[:, 1], x[:, 0], np.zeros(len(x))]) * (4.0 * (1 - s) ** 2)[:, None]
+    _, w, counts = angular_velocity_profile(x, v, R, n_bins=20)
+    spin = rpm_to_rad_s(100.0)
+    bulk = RunAnalysis.bulk_omega_ratio.fget(SimpleNamespace(rpm=100.0, omega=w, omega_counts=counts))
+    assert bulk == pytest.approx(np.mean(4.0 * (1 - s) ** 2) / spin, rel=1e-10)

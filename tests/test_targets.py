@@ -16,19 +16,21 @@ def analysis(impeller="blade", **over):
     rate = np.interp(rev, [0, 2.5, 13], [0, 40, 0])  # a linear rise to 2.5 rev, then a fall (Fig. 8's shape)
     rate = rate + 5 * np.sin(2 * np.pi * 1.5 * rev)  # and the blade's passage on top of it
     R, d = 0.07, 0.0042
-    centroid = np.where(rev[:, None] < 5, 0.5, 0.1) * R / d * np.ones((1, 4))  # 0.1 R from rev 5 on
+    t = rev * 60.0 / 100.0
+    fall = np.where(rev < 3, 0.4, np.where(rev < 5, 0.2 * (1 + np.cos(np.pi * (rev - 3) / 2)), 0.0))
+    ripple = 0.5 * np.sin(2 * np.pi * 2.5 * t) + 0.1 * np.random.default_rng(0).standard_normal(rev.size)
+    centroid = ((0.1 + fall) * R / d + ripple)[:, None] * np.ones((1, 4))  # 0.1 R from rev 5 on, a 2.5 Hz line
     r = np.arange(0.025, 1.0, 0.05)
     omega_d = 10.44
     omega = np.where(r < 0.52, omega_d, 0.5 * omega_d)  # rigid out to the 0.475 bin, slow past it
     omega[0] = np.nan  # the sparse centre
-    t = rev * 60.0 / 100.0
     cov = 1.0 + 0.9 * np.exp(-0.5 * rev) + 0.01 * np.sin(2 * np.pi * 2.5 * t)  # 2.5 Hz while mixing
     cov = cov + np.where(rev > 6, 0.05 * np.sin(2 * np.pi * 9.0 * t), 0.0)   # and a larger 9 Hz once mixed
     series = {c: SimpleNamespace(rate_per_revolution=rate, cov=cov) for c in ("quadrants", "annuli")}
     base = dict(impeller=impeller, revolutions=rev, t=t, series=series, centroid_radius_d=centroid, diameter_m=d,
                 shell_radius_m=R, rpm=100.0, oscillation={"quadrant_cov": (2.5, 0.01)}, omega_r=r, omega=omega,
                 knight_omega=omega_d, percent_mixed_at=lambda c: {"quadrants": 90.0, "annuli": 70.0}[c],
-                blade_surface=None)
+                blade_surface=None, bulk_omega_ratio=0.25)
     if impeller == "blade":  # a surface 20 mm high with a heap 8 mm higher over the 30 deg ahead of each arm
         angle = np.arange(-87.5, 90.0, 5.0)
         base["blade_surface"] = (angle, 0.020 + 0.008 * ((angle > 0) & (angle < 30)))
@@ -40,8 +42,12 @@ def test_each_target_measures_its_observable():
     # the running mean over the ripple's period (2/3 rev) moves the peak of this 16/rev rise and 3.8/rev fall
     # by (0.5 - 3.8/19.8) x 2/3 = 0.21 rev toward the fall; the ripple itself moves it no further
     assert targets.rate_peak_revolution(a) == pytest.approx(2.5 + 0.21, abs=0.06)
-    assert targets.centroid_plateau(a) == pytest.approx(0.10)
-    assert targets.oscillation_ratio(a) == pytest.approx(1.5, rel=0.02)  # the 9 Hz after 6 rev is not read
+    # the ripple's 4.5 cycles over the plateau's 3 rev leave up to 0.03 R / (4.5 pi) = 0.002 R, its noise 0.0008 R
+    assert targets.centroid_plateau(a) == pytest.approx(0.10, abs=0.003)
+    assert targets.oscillation_ratio(a) == pytest.approx(1.5, rel=0.02)  # the centroid's 2.5 Hz line
+    assert targets.oscillation_false_alarm(a) < targets.FALSE_ALARM
+    ratio, false_alarm = targets.cov_oscillation(a)
+    assert ratio == pytest.approx(1.5, rel=0.02) and false_alarm < 0.01  # the CoV's 9 Hz after 6 rev is not read
     assert targets.core_omega_ratio(a) == pytest.approx(1.0)
     assert targets.core_extent(a) == pytest.approx(0.525)  # the first bin that leaves omega_D's 10 % band
 
@@ -66,3 +72,26 @@ def test_distances_and_the_score():
     capped = [min(abs(r["distance"]), targets.MISSED) for r in rows if math.isfinite(r["distance"])]
     assert targets.score(rows) == pytest.approx(math.sqrt(np.mean(np.square(capped))))
     assert targets.run_targets(analysis("disc")).keys() == {t.name for t in targets.TARGETS if t.impeller == "disc"}
+
+
+def test_a_centroid_without_a_line_has_no_oscillation():
+    """Noise alone on the centroid is no oscillation of the paper's: the target is left unmeasured, and
+    the mixing rate is smoothed over RATE_SMOOTHING_REV in its place."""
+    a = analysis()
+    noise = np.random.default_rng(1).standard_normal(a.revolutions.size)
+    a.centroid_radius_d = (2.0 + noise)[:, None] * np.ones((1, 4))
+    assert targets.oscillation_false_alarm(a) > 0.05
+    assert math.isnan(targets.oscillation_ratio(a))
+    assert math.isnan(targets.measure_targets({"blade": a})[4]["distance"])
+
+
+def test_a_records_score_is_the_score_of_its_runs_targets():
+    """A geometry study's record holds each target under its key: scored from the record, a run scores
+    as its analysis does, and a key the record lacks leaves that target out."""
+    a = analysis()
+    rows = targets.measure_targets({"blade": a})
+    record = {t.key: t.measure(a) for t in targets.TARGETS if t.impeller == "blade"}
+    assert targets.score(targets.record_rows(record, "blade")) == pytest.approx(targets.score(rows))
+    del record["oscillation_centroid_ratio"]
+    kept = [r for r in rows if r["target"] != "blade oscillation / rotation rate"]
+    assert targets.score(targets.record_rows(record, "blade")) == pytest.approx(targets.score(kept))

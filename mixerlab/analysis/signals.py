@@ -1,7 +1,21 @@
-"""Dominant oscillation frequency of a time series (e.g. blade-passage ripples on a CoV or centroid curve)."""
+"""Oscillations of a time series (e.g. blade-passage ripples on a CoV or centroid curve): the dominant
+frequency, its amplitude, and how likely noise alone would give a peak that high."""
 from __future__ import annotations
 
+import functools
+from typing import NamedTuple
+
 import numpy as np
+
+SURROGATES = 499  # white-noise series the false alarm is judged against
+
+
+class Peak(NamedTuple):
+    """The highest spectral peak of a series."""
+
+    hz: float           # its frequency [Hz]
+    amplitude: float    # that of a sinusoid [units of y]
+    false_alarm: float  # the share of white-noise series whose highest peak stands as high over their median
 
 
 def dominant_frequency(
@@ -10,39 +24,76 @@ def dominant_frequency(
     fmin: float | None = None,
     detrend_degree: int = 3,
     pad_factor: int = 8,
-) -> tuple[float, float]:
-    """Frequency [Hz] and amplitude [units of y] of the highest spectral peak.
+) -> Peak:
+    """The highest spectral peak of y(t) above fmin [Hz] (DC excluded).
 
     Steps: resample onto a uniform grid of len(t) points with np.interp (so t may be
     non-uniform, increasing); subtract a least-squares polynomial of degree
     detrend_degree in time (removes smooth trends such as an exponential decay over the
     record; their residual leaks only into the lowest frequencies, which fmin [Hz] can
     exclude); apply a Hann window; zero-pad to pad_factor times the length; rFFT.
-    The peak (above fmin, DC excluded) is refined by a parabola through the log
-    magnitudes of the three bins around it (exact for a Gaussian-like peak, sub-bin
-    accurate for Hann). The amplitude is that of a sinusoid: 2 |X| / sum(window).
+    The peak is refined by a parabola through the log magnitudes of the three bins around
+    it (exact for a Gaussian-like peak, sub-bin accurate for Hann). The amplitude is that
+    of a sinusoid: 2 |X| / sum(window).
+
+    The false alarm tests the peak against white noise: its height over the band's median power
+    (bins above fmin), beside the same ratio in SURROGATES series of white noise of the same length
+    put through the same steps; it is the share of them, (k + 1) / (SURROGATES + 1), whose ratio is
+    as high. Noise redder than white over the band makes it optimistic.
     """
     t = np.asarray(t, dtype=float)
     n = t.size
     tu = np.linspace(t[0], t[-1], n)
     dt = tu[1] - tu[0]
-    yu = np.interp(tu, t, np.asarray(y, dtype=float))
-    s = (tu - tu[0]) / (tu[-1] - tu[0])
-    yu = yu - np.polyval(np.polyfit(s, yu, detrend_degree), s)
-
-    window = np.hanning(n)
     n_fft = pad_factor * n
-    magnitude = np.abs(np.fft.rfft(yu * window, n_fft))
     freqs = np.fft.rfftfreq(n_fft, dt)
-
     allowed = freqs > (0.0 if fmin is None else fmin)
+    spectrum = _spectrum(np.interp(tu, t, np.asarray(y, dtype=float)), detrend_degree, n_fft)
+    magnitude = np.abs(spectrum[0])
+
     k = int(np.argmax(np.where(allowed, magnitude, -np.inf)))
     peak_bin, peak_mag = float(k), magnitude[k]
     if 0 < k < magnitude.size - 1 and allowed[k - 1]:
         a, b, c = np.log(magnitude[k - 1 : k + 2])
         delta = 0.5 * (a - c) / (a - 2.0 * b + c)
         peak_bin, peak_mag = k + delta, np.exp(b - 0.25 * (a - c) * delta)
-    return peak_bin / (n_fft * dt), 2.0 * peak_mag / window.sum()
+    height = _peak_over_median(magnitude[None, allowed])[0]
+    noise = _noise_heights(n, detrend_degree, n_fft, int(np.argmax(allowed)))
+    false_alarm = (noise.size - np.searchsorted(noise, height) + 1) / (SURROGATES + 1)
+    return Peak(peak_bin / (n_fft * dt), 2.0 * peak_mag / np.hanning(n).sum(), float(false_alarm))
+
+
+def _spectrum(rows: np.ndarray, detrend_degree: int, n_fft: int) -> np.ndarray:
+    """rFFT of each row (uniformly sampled) less its polynomial trend, Hann-windowed, zero-padded to n_fft."""
+    rows = np.atleast_2d(rows)
+    v = np.polynomial.polynomial.polyvander(np.linspace(0.0, 1.0, rows.shape[1]), detrend_degree)
+    detrended = rows - (v @ np.linalg.lstsq(v, rows.T, rcond=None)[0]).T
+    return np.fft.rfft(detrended * np.hanning(rows.shape[1]), n_fft, axis=1)
+
+
+@functools.lru_cache(maxsize=64)
+def _noise_heights(n: int, detrend_degree: int, n_fft: int, first_bin: int) -> np.ndarray:
+    """The sorted peak-over-median heights of SURROGATES white-noise series of n samples, from first_bin up."""
+    noise = np.abs(_spectrum(np.random.default_rng(0).standard_normal((SURROGATES, n)), detrend_degree, n_fft))
+    return np.sort(_peak_over_median(noise[:, first_bin:]))
+
+
+def _peak_over_median(magnitude: np.ndarray) -> np.ndarray:
+    """Each row's highest power over its median power."""
+    power = magnitude**2
+    return power.max(axis=1) / np.median(power, axis=1)
+
+
+def ripple(t: np.ndarray, y: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y less its running mean over period_s [s]) on the samples where that mean is whole: a
+    trend slower than one period goes, an oscillation at the period or faster stays."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    width = max(3, round(period_s / float(np.median(np.diff(t)))))
+    if len(y) <= 2 * width:
+        return t[:0], y[:0]
+    trend = np.convolve(y, np.ones(width) / width, mode="valid")
+    start = (width - 1) // 2
+    return t[start:start + len(trend)], y[start:start + len(trend)] - trend
 
 
 def as_impeller_multiple(frequency: float, rpm: float) -> float:

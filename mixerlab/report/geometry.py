@@ -10,7 +10,8 @@ today's analysis (report.measures.analyze_run, whose summary has the targets of 
 and the CoV over the paper's centred regions beside the cells) and writes one small JSON record a
 run: the sweep's settings, the seed and the measured numbers. Run files stay where they are. `render`
 reads every RESULTS.json in the folder (so a fresh clone regenerates everything from the committed
-results), groups the records by point, and writes `tables.md` (each point's mean and 95 % t interval
+results), scores each record from its targets' values (record_score, so every score uses today's
+targets), groups the records by point, and writes `tables.md` (each point's mean and 95 % t interval
 over its seeds for every measure, and its Welch difference from the study's reference point) and
 `tornado.png` (the differences of three measures, one bar an unknown, with their intervals).
 """
@@ -34,7 +35,11 @@ MEASURES = (  # (key in a record, label, unit)
     ("k_annuli", "k annuli", "1/rev"),
     ("quadrants_13_centred", "quadrants % at 13 rev, centred regions", "%"),
     ("annuli_13_centred", "annuli % at 13 rev, centred regions", "%"),
-    ("oscillation_ratio", "CoV oscillation / rotation rate", ""),
+    ("oscillation_centroid_ratio", "oscillation / rotation rate: the centroid's line, run stage", ""),
+    ("oscillation_centroid_false_alarm", "its false alarm", ""),
+    ("oscillation_ratio", "CoV oscillation / rotation rate, first 6 rev", ""),
+    ("oscillation_cov_false_alarm", "its false alarm", ""),
+    ("bulk_omega_ratio", "bulk omega / impeller omega, last 4 s", ""),
     ("rate_peak_rev", "quadrant rate peak", "rev"),
     ("centroid_plateau_R", "centroid plateau, rev 5-8", "R"),
     ("core_omega_ratio", "disc core omega / omega_D, 0.1-0.5 R", ""),
@@ -47,31 +52,40 @@ REFERENCE = "reference"
 
 
 def measure(path: Path) -> dict:
-    """One run's numbers for the study (both CoV regions; the targets of its impeller)."""
+    """One run's numbers for the study: both CoV regions, and the targets of its impeller under their keys."""
     from mixerlab.report.measures import analyze_run, heap_rise_m
-    from mixerlab.report.targets import TARGETS, measure_targets, score
+    from mixerlab.report.targets import TARGETS, cov_oscillation, oscillation_false_alarm
 
     cells = analyze_run(path)
     centred = analyze_run(path, regions="centred")
-    rows = [r for r in measure_targets({cells.impeller: cells}) if r["impeller"] == cells.impeller]
-    values = {t.name: t.measure(cells) for t in TARGETS if t.impeller == cells.impeller}
     summary = cells.summary()
+    cov_ratio, cov_false_alarm = cov_oscillation(cells)
     return {
-        "quadrants_13": cells.percent_mixed_at("quadrants"), "annuli_13": cells.percent_mixed_at("annuli"),
+        "impeller": cells.impeller,
+        **{t.key: math.nan for t in TARGETS},
+        **{t.key: t.measure(cells) for t in TARGETS if t.impeller == cells.impeller},
         "quadrants_6": cells.percent_mixed_at("quadrants", 6.0), "annuli_6": cells.percent_mixed_at("annuli", 6.0),
         "k_quadrants": summary["mixing_constant_per_rev"]["quadrants"],
         "k_annuli": summary["mixing_constant_per_rev"]["annuli"],
         "quadrants_13_centred": centred.percent_mixed_at("quadrants"),
         "annuli_13_centred": centred.percent_mixed_at("annuli"),
-        "oscillation_ratio": values.get("blade CoV oscillation / rotation rate", math.nan),
-        "rate_peak_rev": values.get(f"{cells.impeller} quadrant mixing rate peak [rev]", math.nan),
-        "centroid_plateau_R": values.get("blade centroid plateau, rev 5-8 [R]", math.nan),
-        "core_omega_ratio": values.get("disc core omega / omega_D, 0.1-0.5 R", math.nan),
-        "core_extent_R": values.get("disc rigid core extent [R]", math.nan),
+        "oscillation_centroid_false_alarm": oscillation_false_alarm(cells),
+        "oscillation_ratio": cov_ratio, "oscillation_cov_false_alarm": cov_false_alarm,
+        "bulk_omega_ratio": cells.bulk_omega_ratio,
         "heap_mm": 1e3 * heap_rise_m(cells),
-        "score": score(rows),
         "settled_bed_depth_m": summary["settled_bed_depth_m"], "max_overlap_fraction": summary["max_overlap_fraction"],
     }
+
+
+def record_score(record: dict) -> float:
+    """A record's score against the paper: report.targets' score of its impeller's targets, read from
+    the record's keys. Records written before 2026-12-25 name no impeller: a disc's hold its core's
+    omega, a blade's hold none."""
+    from mixerlab.report.targets import record_rows, score
+
+    core = record.get("core_omega_ratio")
+    impeller = record.get("impeller") or ("disc" if core is not None and math.isfinite(core) else "blade")
+    return score(record_rows(record, impeller))
 
 
 def collect(sweep_dir: Path, out: Path, append: bool = False, reference: dict | None = None) -> int:
@@ -197,7 +211,8 @@ def render(folder: Path) -> Path:
              f"{folder}`)", ""]
     for results in sorted(folder.glob("*.json")):
         data = json.loads(results.read_text())
-        grouped, reference = points(data["records"], data.get("reference"))
+        records = [{**r, "score": record_score(r)} for r in data["records"]]
+        grouped, reference = points(records, data.get("reference"))
         figure = folder / f"{results.stem}-tornado.png"
         figure.unlink(missing_ok=True)
         settings = ", ".join(f"{k} = {v:g}" for k, v in reference.items() if v is not None)

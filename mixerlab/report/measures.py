@@ -19,19 +19,19 @@ from mixerlab.analysis import (
     as_impeller_multiple,
     centroid_radius_in_diameters,
     core_layer_profile,
-    dominant_frequency,
     exponential_mixing_constant,
     knight_omega,
     mixing_rate,
     mixing_state,
     rate_per_revolution,
 )
+from mixerlab.analysis.signals import Peak
 from mixerlab.settings.config import Config
 from mixerlab.io import read_run
 from mixerlab.analysis.bed import floor_cover, measure_bed, surface_by_blade_angle
 from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
 from mixerlab.protocol.schedule import RECOLOUR, RUN, SETTLE, duration_s, reached_end
-from mixerlab.report.targets import run_targets
+from mixerlab.report.targets import line, run_targets
 
 PAPER_COLOURINGS = ("quadrants", "annuli")  # the paper's two (Table 1); the lab's settings.config.COLOURINGS adds "layers"
 PAPER_IMPELLERS = ("blade", "disc")  # Sinnott & Cleary's two: the cases of `reproduce` and `bench accuracy`
@@ -104,7 +104,7 @@ class RunAnalysis:
     omega_counts: np.ndarray
     omega_window_s: float
     knight_omega: float
-    oscillation: dict[str, tuple[float, float]] = field(default_factory=dict)
+    oscillation: dict[str, Peak] = field(default_factory=dict)
     end_s: float = math.nan           # the run's last frame [s from the start]
     protocol_end_s: float = math.nan  # where the protocol ends [s from the start]
     reached_end: bool = False         # the run's last frame is its Schedule's last step
@@ -169,12 +169,14 @@ class RunAnalysis:
             "omega_core_rad_s": float(np.mean(core)) if len(core) else math.nan,
             "omega_core_over_impeller": float(np.mean(core)) / spin if len(core) and spin else math.nan,
             "knight_omega_rad_s": self.knight_omega,
+            "bulk_omega_over_impeller": self.bulk_omega_ratio,
             "impeller_omega_rad_s": spin,
             "settled_bed_depth_m": self.settled_bed[0], "settled_solids_fraction": self.settled_bed[1],
             "mixing_constant_per_rev": {c: exponential_mixing_constant(self.revolutions, s.cov, s.cov_r)[0]
                                         for c, s in self.series.items()},
-            "oscillation": {k: {"hz": f, "amplitude": a, "impeller_multiple": as_impeller_multiple(f, self.rpm)}
-                            for k, (f, a) in self.oscillation.items()},
+            "oscillation": {k: {"hz": p.hz, "amplitude": p.amplitude, "false_alarm": p.false_alarm,
+                                "impeller_multiple": as_impeller_multiple(p.hz, self.rpm)}
+                            for k, p in self.oscillation.items()},
             "max_overlap_fraction": self.peak_overlap[0], "max_overlap_t_s": self.peak_overlap[1],
             "mean_torque_run_Nm": self.load.mean_torque if self.load else math.nan,
             "mean_power_run_W": self.load.mean_power if self.load else math.nan,
@@ -186,6 +188,17 @@ class RunAnalysis:
             "centroid_half_revolutions": self.centroid_half_revolutions(),
             "targets": run_targets(self),
         }
+
+    @property
+    def bulk_omega_ratio(self) -> float:
+        """The particles' mean angular velocity about the axis over the impeller's, over omega_window_s:
+        the paper reads its blade's 2.5 Hz as "the bulk circulation rate of the particles is less than
+        the blade speed" (line 151), i.e. arms x (1 - this) times the rotation rate."""
+        spin = self.rpm * 2 * math.pi / 60
+        seen = np.isfinite(self.omega) & (self.omega_counts > 0)
+        if not spin or not seen.any():
+            return math.nan
+        return float(np.average(self.omega[seen], weights=self.omega_counts[seen]) / spin)
 
     def centroid_half_revolutions(self) -> float:
         """Revolutions after the recolour until the quadrants' mean centroid radius first falls to half
@@ -376,25 +389,10 @@ def _series(states, t: np.ndarray, rpm: float) -> ColouringSeries:
                            rate_per_revolution(rate, abs(rpm)) if rpm else rate)
 
 
-def _oscillations(a: RunAnalysis) -> dict[str, tuple[float, float]]:
-    """Dominant frequency [Hz] and amplitude of the quadrant CoV and centroid-radius signals.
-
-    The mixing trend is removed first by subtracting a running mean over one impeller revolution
-    (which keeps the blade-passing oscillation the paper reports); peaks below half the impeller
-    frequency are ignored.
-    """
-    f_imp = abs(a.rpm) / 60.0
-    if len(a.t) < 16 or f_imp == 0:
-        return {}
-    frame_dt = float(np.median(np.diff(a.t)))
-    width = max(3, round(1.0 / f_imp / frame_dt))
-    out = {}
-    for name, y in (("quadrant_cov", a.series["quadrants"].cov),
-                    ("centroid_radius", np.nanmean(a.centroid_radius_d, axis=1))):
-        if len(y) <= 2 * width:
-            continue
-        trend = np.convolve(y, np.ones(width) / width, mode="valid")
-        start = (width - 1) // 2
-        t = a.t[start:start + len(trend)]
-        out[name] = dominant_frequency(t, y[start:start + len(trend)] - trend, fmin=0.5 * f_imp)
-    return out
+def _oscillations(a: RunAnalysis) -> dict[str, Peak]:
+    """The dominant oscillation of the quadrant CoV and of the quadrants' mean centroid radius over the
+    whole run stage (report.targets.line: less a running mean over one revolution, which keeps the
+    blade-passing oscillation the paper reports; peaks below half the impeller frequency ignored)."""
+    series = {"quadrant_cov": a.series["quadrants"].cov, "centroid_radius": np.nanmean(a.centroid_radius_d, axis=1)}
+    peaks = {name: line(a, y) for name, y in series.items()}
+    return {name: peak for name, peak in peaks.items() if peak is not None}

@@ -59,7 +59,10 @@ def _section(a: RunAnalysis, figures: dict[str, Path]) -> list[str]:
                      f"(what the motor supplies against the bed), mean power {s['mean_power_run_W']:.3g} W")
     for name, osc in s["oscillation"].items():
         lines.append(f"- dominant oscillation of the {name.replace('_', ' ')}: {osc['hz']:.2f} Hz = "
-                     f"{osc['impeller_multiple']:.2f} x the impeller frequency (paper, blade: {PAPER_OSCILLATION_HZ} Hz)")
+                     f"{osc['impeller_multiple']:.2f} x the impeller frequency, false alarm {osc['false_alarm']:.3f} "
+                     f"(paper, blade: {PAPER_OSCILLATION_HZ} Hz)")
+    lines.append(f"- the bed turns at {s['bulk_omega_over_impeller']:.3f} of the impeller's angular velocity "
+                 f"(the mean omega of every particle over the last {a.omega_window_s:.1f} s)")
     lines.append("")
     for title, path in figures.items():
         lines += [f"![{title}]({path.name})", ""]

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mixerlab.analysis.signals import dominant_frequency
+from mixerlab.analysis.signals import Peak, dominant_frequency, ripple
 
 MISSED = 3.0                       # a distance past this counts as this much in the score
-OSCILLATION_REV = 6.0              # the blade's oscillation is read over the first 6 rev after the recolour
+OSCILLATION_REV = 6.0              # the CoV's oscillation is read over the first 6 rev after the recolour
+FALSE_ALARM = 0.01                 # a line counts as the run's oscillation if white noise stands as high this rarely
 CENTROID_PLATEAU_REV = (5.0, 8.0)  # Fig. 9b: "stationary for three revs" after "about five revolutions"
 CORE_BINS_R = (0.1, 0.5)           # Fig. 4: rigid "out to approximately half the mixer radius"; the centre is sparse
 RATE_SMOOTHING_REV = 0.5           # the mixing rate's running mean, in revolutions, where no oscillation was found
@@ -29,8 +30,8 @@ RATE_SMOOTHING_REV = 0.5           # the mixing rate's running mean, in revoluti
 
 def rate_peak_revolution(analysis, colouring: str = "quadrants") -> float:
     """Revolutions after the recolour at which the mixing rate (d % mixed / d rev) is largest, after a
-    running mean over one period of the CoV's dominant oscillation (the blade's passage, which it
-    removes; RATE_SMOOTHING_REV where there is none). A running mean of width w moves the peak of a
+    running mean over one period of the run's oscillation (oscillation_ratio: the blade's passage,
+    which it removes; RATE_SMOOTHING_REV where none stands above noise). A running mean of width w moves the peak of a
     rise steeper than its fall toward the fall, by at most w/2 (0.2 rev for Fig. 8's shape at 1.5
     oscillations a revolution)."""
     rev = analysis.revolutions
@@ -55,24 +56,46 @@ def centroid_plateau(analysis) -> float:
     return float(np.mean(mean_d) * analysis.diameter_m / analysis.shell_radius_m)
 
 
-def oscillation_ratio(analysis) -> float:
-    """The quadrant CoV's dominant oscillation over the impeller's rotation rate (paper: 2.5 Hz at
-    100 rpm), read over the first OSCILLATION_REV revolutions after the recolour, while the bed is
-    still mixing: the paper sees it "superimposed on the mixing measures", and once a bed is mixed
-    the CoV's spectrum is noise. As report.measures does for the whole run: the trend is a running
-    mean over one revolution, and peaks below half the rotation rate are ignored."""
+def line(analysis, y, until_rev: float = math.inf) -> Peak | None:
+    """The dominant oscillation (analysis.signals.Peak) of y, a value a frame from the recolour on, up
+    to until_rev revolutions: y less its running mean over one revolution (which keeps the blade's
+    passage), peaks under half the rotation rate ignored. None where the record is too short."""
     f_imp = abs(analysis.rpm) / 60.0
-    keep = analysis.revolutions <= OSCILLATION_REV
-    t, y = np.asarray(analysis.t)[keep], np.asarray(analysis.series["quadrants"].cov)[keep]
-    if f_imp == 0 or len(t) < 16:
+    keep = np.asarray(analysis.revolutions) <= until_rev
+    if f_imp == 0 or keep.sum() < 16:
+        return None
+    t, residual = ripple(np.asarray(analysis.t)[keep], np.asarray(y)[keep], 1.0 / f_imp)
+    return dominant_frequency(t, residual, fmin=0.5 * f_imp) if len(t) >= 16 else None
+
+
+def _centroid_line(analysis) -> Peak | None:
+    return line(analysis, np.nanmean(analysis.centroid_radius_d, axis=1))
+
+
+def oscillation_ratio(analysis) -> float:
+    """The run's oscillation over the impeller's rotation rate (paper: 2.5 Hz at 100 rpm, 1.5), read on
+    the quadrants' mean centroid radius over the whole run stage, whose oscillation "has the same
+    frequency as that already seen in figure 7(c)" (the CoV), "representing the bulk periodic flow of
+    the bed" (line 163). NaN unless its line stands above white noise (false alarm under FALSE_ALARM).
+    The centroid's line is the clearer of the two (docs/GEOMETRY.md, "The blade's oscillation")."""
+    peak = _centroid_line(analysis)
+    if peak is None or peak.false_alarm >= FALSE_ALARM:
         return math.nan
-    width = max(3, round(1.0 / f_imp / float(np.median(np.diff(t)))))
-    if len(y) <= 2 * width:
-        return math.nan
-    trend = np.convolve(y, np.ones(width) / width, mode="valid")
-    start = (width - 1) // 2
-    hz, _ = dominant_frequency(t[start:start + len(trend)], y[start:start + len(trend)] - trend, fmin=0.5 * f_imp)
-    return hz / f_imp
+    return peak.hz / (abs(analysis.rpm) / 60.0)
+
+
+def oscillation_false_alarm(analysis) -> float:
+    """The false alarm of oscillation_ratio's line (NaN where the record is too short)."""
+    peak = _centroid_line(analysis)
+    return peak.false_alarm if peak else math.nan
+
+
+def cov_oscillation(analysis) -> tuple[float, float]:
+    """The quadrant CoV's dominant oscillation over the rotation rate and its false alarm, over the first
+    OSCILLATION_REV revolutions, while the bed is still mixing: the paper sees it "superimposed on the
+    mixing measures" (line 151), and once a bed is mixed the CoV's spectrum is noise."""
+    peak = line(analysis, analysis.series["quadrants"].cov, OSCILLATION_REV)
+    return (peak.hz / (abs(analysis.rpm) / 60.0), peak.false_alarm) if peak else (math.nan, math.nan)
 
 
 def _core(analysis) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +123,8 @@ def core_extent(analysis, within: float = 0.1) -> float:
 @dataclass(frozen=True)
 class Target:
     """One observable of the paper: what, for which impeller, the paper's value, the tolerance that
-    counts as agreeing (same units), where the paper says it, and how it is measured."""
+    counts as agreeing (same units), where the paper says it, how it is measured, and the key that
+    holds it in a geometry study's record (report/geometry.py)."""
 
     name: str
     impeller: str
@@ -108,6 +132,7 @@ class Target:
     tolerance: float
     source: str
     measure: Callable[[object], float]
+    key: str
 
 
 def _table_1(colouring: str) -> Callable[[object], float]:
@@ -115,35 +140,45 @@ def _table_1(colouring: str) -> Callable[[object], float]:
 
 
 TARGETS = (
-    Target("blade quadrants, % mixed at 13 rev", "blade", 87.0, 5.0, "Table 1", _table_1("quadrants")),
-    Target("blade annuli, % mixed at 13 rev", "blade", 75.0, 5.0, "Table 1", _table_1("annuli")),
-    Target("disc quadrants, % mixed at 13 rev", "disc", 65.0, 5.0, "Table 1", _table_1("quadrants")),
-    Target("disc annuli, % mixed at 13 rev", "disc", 7.0, 5.0, "Table 1", _table_1("annuli")),
-    Target("blade CoV oscillation / rotation rate", "blade", 1.5, 0.15,
-           "p. 151: 2.5 Hz, 'between 1 and 2 times the blade rotation rate'", oscillation_ratio),
+    Target("blade quadrants, % mixed at 13 rev", "blade", 87.0, 5.0, "Table 1", _table_1("quadrants"), "quadrants_13"),
+    Target("blade annuli, % mixed at 13 rev", "blade", 75.0, 5.0, "Table 1", _table_1("annuli"), "annuli_13"),
+    Target("disc quadrants, % mixed at 13 rev", "disc", 65.0, 5.0, "Table 1", _table_1("quadrants"), "quadrants_13"),
+    Target("disc annuli, % mixed at 13 rev", "disc", 7.0, 5.0, "Table 1", _table_1("annuli"), "annuli_13"),
+    Target("blade oscillation / rotation rate", "blade", 1.5, 0.15,
+           "p. 151: 2.5 Hz, 'between 1 and 2 times the blade rotation rate'; p. 163: the centroid's has "
+           "'the same frequency'", oscillation_ratio, "oscillation_centroid_ratio"),
     Target("blade quadrant mixing rate peak [rev]", "blade", 2.5, 0.5,
-           "Fig. 8: 'a linear increase ... until about two or three revolutions'", rate_peak_revolution),
-    Target("disc quadrant mixing rate peak [rev]", "disc", 2.5, 0.5, "Fig. 8 (both curves)", rate_peak_revolution),
+           "Fig. 8: 'a linear increase ... until about two or three revolutions'", rate_peak_revolution,
+           "rate_peak_rev"),
+    Target("disc quadrant mixing rate peak [rev]", "disc", 2.5, 0.5, "Fig. 8 (both curves)", rate_peak_revolution,
+           "rate_peak_rev"),
     Target("blade centroid plateau, rev 5-8 [R]", "blade", 0.10, 0.03,
-           "Fig. 9b: 'stationary for three revs at about 10% of the mixer radius'", centroid_plateau),
+           "Fig. 9b: 'stationary for three revs at about 10% of the mixer radius'", centroid_plateau,
+           "centroid_plateau_R"),
     Target("disc core omega / omega_D, 0.1-0.5 R", "disc", 1.0, 0.1,
-           "Fig. 4: 'a rigid body with an angular velocity of omega_D'", core_omega_ratio),
+           "Fig. 4: 'a rigid body with an angular velocity of omega_D'", core_omega_ratio, "core_omega_ratio"),
     Target("disc rigid core extent [R]", "disc", 0.5, 0.1, "Fig. 4: 'out to approximately half the mixer radius'",
-           core_extent),
+           core_extent, "core_extent_R"),
 )
+
+
+def _row(target: Target, value: float) -> dict:
+    return {"target": target.name, "impeller": target.impeller, "value": value, "paper": target.paper,
+            "tolerance": target.tolerance, "distance": (value - target.paper) / target.tolerance,
+            "source": target.source}
 
 
 def measure_targets(analyses: dict) -> list[dict]:
     """The targets measured on analyses (impeller -> RunAnalysis): a row each with the value, the
     paper's and the distance (NaN where that impeller's run is missing)."""
-    rows = []
-    for target in TARGETS:
-        analysis = analyses.get(target.impeller)
-        value = float(target.measure(analysis)) if analysis is not None else math.nan
-        rows.append({"target": target.name, "impeller": target.impeller, "value": value, "paper": target.paper,
-                     "tolerance": target.tolerance, "distance": (value - target.paper) / target.tolerance,
-                     "source": target.source})
-    return rows
+    return [_row(t, float(t.measure(analyses[t.impeller])) if t.impeller in analyses else math.nan)
+            for t in TARGETS]
+
+
+def record_rows(record: dict, impeller: str) -> list[dict]:
+    """The rows of impeller's targets from a geometry study's record (a key each; NaN where it lacks one)."""
+    value = lambda key: math.nan if record.get(key) is None else float(record[key])  # noqa: E731
+    return [_row(t, value(t.key)) for t in TARGETS if t.impeller == impeller]
 
 
 def score(rows: list[dict]) -> float:
