@@ -95,3 +95,19 @@ def test_a_records_score_is_the_score_of_its_runs_targets():
     del record["oscillation_centroid_ratio"]
     kept = [r for r in rows if r["target"] != "blade oscillation / rotation rate"]
     assert targets.score(targets.record_rows(record, "blade")) == pytest.approx(targets.score(kept))
+
+
+def test_the_rates_top_runs_from_its_rise_to_its_fall():
+    """A rate that rises to its maximum in 1 rev, stays there to 2.8 rev and then falls as exp(-x / 4 rev)
+    (no oscillation: smoothed over RATE_SMOOTHING_REV) is within 80 % of its maximum from 0.8 rev to
+    2.8 + 4 ln(1.25) = 3.69 rev. The rise is a straight ramp, which a running mean leaves in place:
+    the start is off by the frames' 0.05 rev and the even-width mean's one frame off centre. The fall
+    is curved, and a running mean moves a crossing there by under half its width (0.25 rev)."""
+    a = analysis()
+    rev = a.revolutions
+    rate = np.where(rev < 1, rev, np.where(rev < 2.8, 1.0, np.exp(-(rev - 2.8) / 4)))
+    a.series = {c: SimpleNamespace(rate_per_revolution=20 * rate, cov=a.series[c].cov) for c in a.series}
+    a.centroid_radius_d = np.full_like(a.centroid_radius_d, 2.0)  # no line: the rate's running mean is 0.5 rev
+    start, end = targets.rate_top(a)
+    assert start == pytest.approx(0.8, abs=0.1)
+    assert end == pytest.approx(2.8 + 4 * np.log(1.25), abs=0.25)

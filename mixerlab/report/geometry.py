@@ -41,6 +41,8 @@ MEASURES = (  # (key in a record, label, unit)
     ("oscillation_cov_false_alarm", "its false alarm", ""),
     ("bulk_omega_ratio", "bulk omega / impeller omega, last 4 s", ""),
     ("rate_peak_rev", "quadrant rate peak", "rev"),
+    ("rate_top_from_rev", "quadrant rate within 80 % of its peak from", "rev"),
+    ("rate_top_until_rev", "... until", "rev"),
     ("centroid_plateau_R", "centroid plateau, rev 5-8", "R"),
     ("core_omega_ratio", "disc core omega / omega_D, 0.1-0.5 R", ""),
     ("core_extent_R", "disc rigid core extent", "R"),
@@ -54,12 +56,13 @@ REFERENCE = "reference"
 def measure(path: Path) -> dict:
     """One run's numbers for the study: both CoV regions, and the targets of its impeller under their keys."""
     from mixerlab.report.measures import analyze_run, heap_rise_m
-    from mixerlab.report.targets import TARGETS, cov_oscillation, oscillation_false_alarm
+    from mixerlab.report.targets import TARGETS, cov_oscillation, oscillation_false_alarm, rate_top
 
     cells = analyze_run(path)
     centred = analyze_run(path, regions="centred")
     summary = cells.summary()
     cov_ratio, cov_false_alarm = cov_oscillation(cells)
+    top_from, top_until = rate_top(cells)
     return {
         "impeller": cells.impeller,
         **{t.key: math.nan for t in TARGETS},
@@ -72,6 +75,7 @@ def measure(path: Path) -> dict:
         "oscillation_centroid_false_alarm": oscillation_false_alarm(cells),
         "oscillation_ratio": cov_ratio, "oscillation_cov_false_alarm": cov_false_alarm,
         "bulk_omega_ratio": cells.bulk_omega_ratio,
+        "rate_top_from_rev": top_from, "rate_top_until_rev": top_until,
         "heap_mm": 1e3 * heap_rise_m(cells),
         "settled_bed_depth_m": summary["settled_bed_depth_m"], "max_overlap_fraction": summary["max_overlap_fraction"],
     }

@@ -26,24 +26,43 @@ FALSE_ALARM = 0.01                 # a line counts as the run's oscillation if w
 CENTROID_PLATEAU_REV = (5.0, 8.0)  # Fig. 9b: "stationary for three revs" after "about five revolutions"
 CORE_BINS_R = (0.1, 0.5)           # Fig. 4: rigid "out to approximately half the mixer radius"; the centre is sparse
 RATE_SMOOTHING_REV = 0.5           # the mixing rate's running mean, in revolutions, where no oscillation was found
+RATE_TOP = 0.8                     # the mixing rate's top: where it is within 80 % of its maximum
 
 
-def rate_peak_revolution(analysis, colouring: str = "quadrants") -> float:
-    """Revolutions after the recolour at which the mixing rate (d % mixed / d rev) is largest, after a
-    running mean over one period of the run's oscillation (oscillation_ratio: the blade's passage,
-    which it removes; RATE_SMOOTHING_REV where none stands above noise). A running mean of width w moves the peak of a
-    rise steeper than its fall toward the fall, by at most w/2 (0.2 rev for Fig. 8's shape at 1.5
-    oscillations a revolution)."""
-    rev = analysis.revolutions
+def smoothed_rate(analysis, colouring: str = "quadrants") -> tuple[np.ndarray, np.ndarray] | None:
+    """(revolutions after the recolour, the mixing rate d % mixed / d rev after a running mean over one
+    period of the run's oscillation): oscillation_ratio, the blade's passage, which it removes;
+    RATE_SMOOTHING_REV where none stands above noise. None where the record is too short."""
+    rev = np.asarray(analysis.revolutions)
     rate = np.asarray(analysis.series[colouring].rate_per_revolution, float)
     step = float(np.median(np.diff(rev))) if len(rev) > 1 else math.nan
     if not math.isfinite(step) or step <= 0:
-        return math.nan
+        return None
     ratio = oscillation_ratio(analysis)
     period = 1.0 / ratio if math.isfinite(ratio) and ratio > 0 else RATE_SMOOTHING_REV
     width = max(1, int(round(period / step)))
-    smooth = np.convolve(np.nan_to_num(rate), np.ones(width) / width, mode="same")
-    return float(rev[int(np.argmax(smooth))])
+    return rev, np.convolve(np.nan_to_num(rate), np.ones(width) / width, mode="same")
+
+
+def rate_peak_revolution(analysis, colouring: str = "quadrants") -> float:
+    """Revolutions after the recolour at which the smoothed mixing rate (smoothed_rate) is largest. A
+    running mean of width w moves the peak of a rise steeper than its fall toward the fall, by at most
+    w/2 (0.2 rev for Fig. 8's shape at 1.5 oscillations a revolution)."""
+    smoothed = smoothed_rate(analysis, colouring)
+    return math.nan if smoothed is None else float(smoothed[0][int(np.argmax(smoothed[1]))])
+
+
+def rate_top(analysis, colouring: str = "quadrants") -> tuple[float, float]:
+    """The first and the last revolution at which the smoothed mixing rate is at least RATE_TOP of its
+    maximum. The paper's rises "up until about two or three revolutions" and then falls (Fig. 8), so
+    both lie near 2-3 rev there; a rate that rises fast to a flat top, and falls where the paper's
+    does, starts early and ends at 2-3 rev."""
+    smoothed = smoothed_rate(analysis, colouring)
+    if smoothed is None:
+        return math.nan, math.nan
+    rev, rate = smoothed
+    top = np.flatnonzero(rate >= RATE_TOP * rate.max())
+    return float(rev[top[0]]), float(rev[top[-1]])
 
 
 def centroid_plateau(analysis) -> float:
