@@ -187,6 +187,33 @@ def test_sweep_through_a_separate_scheduler_with_a_guard_stop(scheduler, tmp_pat
     assert rows[(0.01, "wall_s")]["mean"] is None and rows[(0.0, "wall_s")]["n"] == 1
 
 
+@pytest.mark.slow
+def test_a_guard_stop_goes_on_from_its_checkpoint_under_a_wider_guard(scheduler, tmp_path, monkeypatch, capsys):
+    """At 400 rpm the blade throws a sphere past 0.8 m/s just after the first checkpoint (0.05 s); at
+    187 rpm none goes that fast. The same sweep again runs nothing; with the guard widened, only the
+    stopped job runs again, on from its checkpoint, to the end, and the finished job is not touched."""
+    path, out = tmp_path / "guard.toml", tmp_path / "out"
+    text = 'base = "smoke"\n[set]\n"protocol.run_s" = 0.05\n"guards.max_speed_m_s" = {}\n[axes]\n"impeller.rpm" = [187.0, 400.0]\n'
+    path.write_text(text.format(0.8))
+    assert sweep(path, "--scheduler", scheduler, "--out", out) == 0
+    assert "2 jobs (2 run now, 0 finished before): 1 ok, 1 guard stops, 0 failed" in capsys.readouterr().out
+    ok, stopped = json.loads((out / "results.json").read_text())
+    assert stopped["outcome"] == "guard stop" and stopped["diagnosis"].startswith("speed guard:")
+    kept = (out / ok["run"]).stat().st_mtime_ns
+    with monkeypatch.context() as m:
+        m.setattr(mixerlab.studies.sweep, "_client", _no_cluster)
+        assert sweep(path, "--out", out) == 0  # the same guards: a guard stop is a finished job
+    assert "2 jobs (0 run now, 2 finished before): 1 ok, 1 guard stops" in capsys.readouterr().out
+    checkpoint = int(load_checkpoint((out / stopped["run"]).with_suffix(".ckpt.h5"), arrays=False)[1]["state"]["steps"])
+    path.write_text(text.format(0.0))  # 0: ten times the tip speed
+    assert sweep(path, "--scheduler", scheduler, "--out", out) == 0
+    assert "2 jobs (1 run now, 1 finished before): 2 ok, 0 guard stops, 0 failed" in capsys.readouterr().out
+    ok_again, resumed = json.loads((out / "results.json").read_text())
+    assert ok_again == ok and (out / ok["run"]).stat().st_mtime_ns == kept
+    assert resumed["outcome"] == "ok" and 0 < checkpoint == resumed["resumed_from_step"]
+    assert run_is_complete(out / resumed["run"]) and resumed["steps"] > stopped["steps"]
+
+
 BAD = {
     "unknown key": ('base = "smoke"\nsedes = 2\n', "unknown key 'sedes'; allowed: base, seeds"),
     "empty axis": ('base = "smoke"\n[axes]\n"impeller.rpm" = []\n', "axis 'impeller.rpm' is empty"),

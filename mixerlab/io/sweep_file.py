@@ -12,7 +12,7 @@ from pathlib import Path
 from mixerlab.settings.errors import UsageError
 from mixerlab.settings.presets import SWEEP_DIR, resolve_preset
 from mixerlab.settings.config import Config, ConfigError
-from mixerlab.io.provenance import digest
+from mixerlab.io.provenance import digest, run_fingerprint
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -41,7 +41,9 @@ class Sweep:
 
 @dataclass(frozen=True)
 class Job:
-    """One run of the sweep: its point (axis key -> value), seed, `--set` items, run file and config digest."""
+    """One run of the sweep: its point (axis key -> value), seed, `--set` items, run file, config digest
+    (the whole config) and trajectory fingerprint (io.provenance.run_fingerprint: the config less its
+    guards, threads and output path, as `mixerlab run --resume` checks it)."""
 
     name: str
     point: dict
@@ -50,6 +52,7 @@ class Job:
     overrides: tuple
     run: str
     digest: str
+    fingerprint: str
 
     def settings(self) -> dict:
         """The job's columns of the results table: its name, axis values and seed."""
@@ -178,7 +181,7 @@ def plan(sweep: Sweep, out: Path) -> list[Job]:
                 raise ConfigError(f"{sweep.path}: point {_label(point)}: {exc}") from None
             name = job_name(point, seed)
             jobs.append(Job(name, point, seed, str(sweep.base), tuple(overrides), str(out / "runs" / f"{name}.h5"),
-                            digest(config.to_dict())))
+                            digest(config.to_dict()), run_fingerprint(config)))
     names = [job.name for job in jobs]
     twice = [name for name in names if names.count(name) > 1]
     if twice:

@@ -22,7 +22,9 @@ worker, with numerics.threads = 1 and no bed cache (each job settles its own bed
 compare), into DIR/runs/NAME.h5 (NAME from the axis values and the seed). The task then measures the
 run with report.analyze_run (the measures of `mixerlab analyze`) and writes its record atomically to
 DIR/runs/NAME.json. A job with a record there (and a complete run, unless a guard stopped it) is not
-run again. An unfinished one (a killed sweep, a machine restart) continues from its checkpoint with
+run again, except a guard stop when the sweep's guards have changed since (e.g. `[set]
+"guards.max_overlap_fraction" = 0.2`): the guards do not shape the trajectory, so it goes on from
+its checkpoint, and the finished jobs stay as they are. An unfinished one (a killed sweep, a machine restart) continues from its checkpoint with
 `mixerlab run --resume`, else (no checkpoint, or one `--resume` refuses) starts again with --overwrite;
 resumed_from_step says where it went on from. wall_s is the whole last `mixerlab run` process (start-up
 and kernel compilation included), and particle_steps_per_s counts the steps that process made. With --scheduler, DIR and the preset must be at the same
@@ -68,7 +70,9 @@ def _result_path(job: Job) -> Path:
 
 
 def finished(job: Job) -> dict | None:
-    """The job's record if it finished in an earlier sweep (record there, run complete or guard-stopped)."""
+    """The job's record if it finished in an earlier sweep (record there, run complete or guard-stopped).
+    A record made under other guards only (the same trajectory fingerprint) still counts, except a guard
+    stop's: that job goes on from its checkpoint under this sweep's guards (a wider one, say)."""
     from mixerlab.runner.status import run_is_complete
 
     path = _result_path(job)
@@ -76,11 +80,27 @@ def finished(job: Job) -> dict | None:
         return None
     record = json.loads(path.read_text())
     if record.get("digest") != job.digest:
-        raise UsageError(f"'{path}' was made with other settings than this sweep's job (another base or [set]); "
-                         f"give another --out, or remove it to run the job again")
+        if _fingerprint(record, job) != job.fingerprint:
+            raise UsageError(f"'{path}' was made with other settings than this sweep's job (another base or [set]); "
+                             f"give another --out, or remove it to run the job again")
+        if record["outcome"] == GUARD_STOP:
+            return None
     if record["outcome"] == "ok" and not run_is_complete(Path(job.run)):
         return None
     return record
+
+
+def _fingerprint(record: dict, job: Job) -> str | None:
+    """The trajectory fingerprint of the record's run: the record's own, else (a record from before
+    2026-12-25) its run file's, else None."""
+    from mixerlab.io.runfile import run_provenance
+
+    if "fingerprint" in record:
+        return record["fingerprint"]
+    try:
+        return run_provenance(job.run).get("config_fingerprint")
+    except (OSError, RuntimeError, ValueError, KeyError):
+        return None
 
 
 def _outcome(done: subprocess.CompletedProcess) -> tuple[str, str]:
@@ -160,7 +180,7 @@ def run_job(job: Job) -> dict:
             record |= {k: v for k, v in measures.items() if k not in record}
     except (OSError, KeyError, ValueError) as exc:
         record |= {"outcome": "failed", "diagnosis": f"cannot measure {run.name}: {exc}"}
-    record |= {"run": f"runs/{run.name}", "digest": job.digest}
+    record |= {"run": f"runs/{run.name}", "digest": job.digest, "fingerprint": job.fingerprint}
     record = {k: _plain(v) for k, v in record.items()}
     if record["outcome"] in FINISHED:
         _write_json(_result_path(job), record)
