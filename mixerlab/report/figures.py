@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from mixerlab.io import read_run
+from mixerlab.settings.units import rpm_to_rad_s
 from mixerlab.report.measures import PAPER_COLOURINGS, PAPER_TABLE_1, TABLE_1_REVOLUTIONS, RunAnalysis
 
 CLASS_COLOURS = ("#e6b800", "#d62728", "#7f7f7f", "#1f77b4")  # the paper's yellow, red, white, blue
@@ -81,7 +82,7 @@ def omega_figure(a: RunAnalysis, path: Path) -> Path:
     core's (r < R/2) angular velocity against height, layer by layer of particles."""
     fig, (ax, side) = _subplots(1, 2, figsize=(9, 3.6), sharey=True, gridspec_kw={"width_ratios": [3, 2]})
     ok = np.isfinite(a.omega)
-    spin = abs(a.rpm) * 2 * np.pi / 60
+    spin = rpm_to_rad_s(abs(a.rpm))
     ax.plot(a.omega_r[ok], a.omega[ok], "o-", ms=3, color="k", label=f"particles (last {a.omega_window_s:.1f} s)")
     for axis in (ax, side):
         axis.axhline(a.knight_omega, ls="--", color="#d62728", label=r"Knight $\omega_D=\sqrt{7g/9R}$")

@@ -27,6 +27,7 @@ from mixerlab.analysis import (
 )
 from mixerlab.analysis.signals import Peak
 from mixerlab.settings.config import Config
+from mixerlab.settings.units import rpm_to_rad_s
 from mixerlab.io import read_run
 from mixerlab.analysis.bed import floor_cover, measure_bed, surface_by_blade_angle
 from mixerlab.analysis.labels import COLOUR_CLASSES, colour_labels
@@ -150,7 +151,7 @@ class RunAnalysis:
 
     def summary(self) -> dict:
         """Plain numbers (JSON-serialisable)."""
-        spin = self.rpm * 2 * math.pi / 60
+        spin = rpm_to_rad_s(self.rpm)
         core = self.omega[(self.omega_r < 0.5) & np.isfinite(self.omega)]
         k13 = self.index_at()
         return {
@@ -194,7 +195,7 @@ class RunAnalysis:
         """The particles' mean angular velocity about the axis over the impeller's, over omega_window_s:
         the paper reads its blade's 2.5 Hz as "the bulk circulation rate of the particles is less than
         the blade speed" (line 151), i.e. arms x (1 - this) times the rotation rate."""
-        spin = self.rpm * 2 * math.pi / 60
+        spin = rpm_to_rad_s(self.rpm)
         seen = np.isfinite(self.omega) & (self.omega_counts > 0)
         if not spin or not seen.any():
             return math.nan

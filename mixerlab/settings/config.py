@@ -26,6 +26,7 @@ else:  # pragma: no cover
 from mixerlab.settings.contact import collision_time
 from mixerlab.settings.errors import ConfigError
 from mixerlab.settings.presets import shipped_presets
+from mixerlab.settings.units import rad_s_to_rpm, rpm_to_rad_s
 
 
 @dataclass(frozen=True)
@@ -295,12 +296,12 @@ def max_rpm(reach_m: float, d_min_m: float, dt_s: float) -> float:
     radius bounds every impeller) moves at most MAX_TIP_STEP d_min_m [m] in one step dt_s [s]. At the
     default dt = t_c/20 that is one diameter a collision time: faster, a sphere in front of the tip is
     overrun before its contact can push it away (an impact at that speed overlaps by about d/pi)."""
-    return MAX_TIP_STEP * d_min_m / (reach_m * dt_s) * 60.0 / (2.0 * math.pi)
+    return rad_s_to_rpm(MAX_TIP_STEP * d_min_m / (reach_m * dt_s))
 
 
 def rpm_limit_text(rpm: float, reach_m: float, d_min_m: float, dt_s: float) -> str:
     """Why |rpm| is too fast, in one line, with the limit."""
-    moved = abs(rpm) * 2.0 * math.pi / 60.0 * reach_m * dt_s / d_min_m
+    moved = rpm_to_rad_s(abs(rpm)) * reach_m * dt_s / d_min_m
     return (f"the impeller's tip (r = {reach_m:g} m) would move {moved:.3g} of the smallest diameter "
             f"({d_min_m:g} m) in a step of {dt_s:.4g} s; at most {MAX_TIP_STEP:g} is allowed, i.e. "
             f"|rpm| <= {max_rpm(reach_m, d_min_m, dt_s):.0f}")
