@@ -214,6 +214,21 @@ def test_a_guard_stop_goes_on_from_its_checkpoint_under_a_wider_guard(scheduler,
     assert run_is_complete(out / resumed["run"]) and resumed["steps"] > stopped["steps"]
 
 
+@pytest.mark.slow
+def test_a_local_cluster_runs_its_workers_with_dasks_samplers_quiet():
+    """The worker processes, where Dask's profiler and monitors run, get QUIET; the caller's config
+    is left as it was."""
+    import dask
+    import dask.distributed  # noqa: F401  (its config's defaults)
+    from mixerlab.studies.sweep import QUIET, _client
+
+    before = {k: dask.config.get(k) for k in QUIET}
+    with _client(None, 1) as client:
+        seen = client.run(lambda: {k: dask.config.get(k) for k in QUIET})
+    assert list(seen.values()) == [QUIET] and before != QUIET
+    assert {k: dask.config.get(k) for k in QUIET} == before
+
+
 BAD = {
     "unknown key": ('base = "smoke"\nsedes = 2\n', "unknown key 'sedes'; allowed: base, seeds"),
     "empty axis": ('base = "smoke"\n[axes]\n"impeller.rpm" = []\n', "axis 'impeller.rpm' is empty"),

@@ -190,14 +190,24 @@ def run_job(job: Job) -> dict:
 # ----- many jobs on Dask -------------------------------------------------------------------------
 
 
+# A job's task only waits on its `mixerlab run` process, so Dask's samplers of its own threads (the
+# profiler every 10 ms, the event loop's tick every 20 ms, the memory and system monitors) are all
+# that a local cluster does: about 10 % of a core, idle (benchmarks/dask_idle.py).
+QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+         "distributed.worker.memory.monitor-interval": "1s", "distributed.admin.system-monitor.interval": "1s"}
+
+
 @contextmanager
-def _client(scheduler: str | None, workers: int) -> Iterator:
-    """A Dask client of the cluster at scheduler, else of a local cluster of worker processes."""
+def _client(scheduler: str | None, workers: int, quiet: bool = True) -> Iterator:
+    """A Dask client of the cluster at scheduler, else of a local cluster of worker processes (with
+    Dask's own samplers slowed or off, QUIET, unless not quiet)."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler is None:
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address="127.0.0.1:8787") as cluster, Client(cluster) as client:
+        with dask.config.set(QUIET if quiet else {}), \
+                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                             dashboard_address="127.0.0.1:8787") as cluster, Client(cluster) as client:
             yield client
         return
     try:
