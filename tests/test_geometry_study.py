@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from mixerlab.analysis.stats import mean_interval, welch_difference
 from mixerlab.report import geometry
@@ -170,3 +171,40 @@ def test_a_study_whose_reference_has_not_run_draws_no_empty_tornado(tmp_path):
     assert not (tmp_path / "blade-mid-tornado.png").exists()
     assert "(No tornado plot yet: the reference point and another have not both run.)" in text
     assert "![tornado]" not in text
+
+
+def test_a_lines_window_in_a_band_has_its_edges_where_it_crosses_them():
+    """y = 2x + 1 (seeds at +-0.1 about it, so the fit is exact) lies in [4, 8] from x = 1.5 to 3.5;
+    y = 10 - 2x from 1 to 3 (edges in increasing order); the bootstrap interval holds each edge and
+    is wider where the seeds scatter more."""
+    x = np.repeat([1.0, 2.0, 3.0], 3)
+    offsets = np.tile([-0.1, 0.0, 0.1], 3)
+    up = geometry.window(x, 2 * x + 1 + offsets, 4.0, 8.0)
+    assert np.allclose(up.edges, (1.5, 3.5)) and up.slope == pytest.approx(2.0)
+    assert up.residual_sd == pytest.approx(np.sqrt(np.sum(offsets ** 2) / 7))
+    down = geometry.window(x, 10 - 2 * x + offsets, 4.0, 8.0)
+    assert np.allclose(down.edges, (1.0, 3.0))
+    for w in (up, down):
+        assert all(lo <= e <= hi for e, (lo, hi) in zip(w.edges, w.intervals))
+    wide = geometry.window(x, 2 * x + 1 + 5 * offsets, 4.0, 8.0)
+    assert all(w[1] - w[0] > n[1] - n[0] for w, n in zip(wide.intervals, up.intervals))
+
+
+def test_the_window_table_reads_the_one_axis_series_of_a_results_file():
+    """Heights 5, 6.5 and 7.5 mm in one shell make a series; the 70 mm shell's single height does not,
+    nor does the shell radius (two values). The annuli row is window() of those nine seeds."""
+    rng = np.random.default_rng(3)
+    records = []
+    for h in (0.005, 0.0065, 0.0075):
+        for seed in (1, 2, 3):
+            records.append({"settings": {"impeller.blade_height_m": h, "shell.radius_m": 0.08}, "seed": seed,
+                            "impeller": "blade", "annuli_13": 66 + 7000 * (h - 0.005) + rng.normal(0, 0.5)})
+    records.append({"settings": {"impeller.blade_height_m": 0.005, "shell.radius_m": 0.07}, "seed": 1,
+                    "impeller": "blade", "annuli_13": 63.5})
+    assert list(geometry.series(records)) == [("impeller.blade_height_m", "radius_m = 0.08")]
+    rows = [line for line in geometry.window_table(records) if "annuli" in line]
+    nine = records[:9]
+    w = geometry.window([r["settings"]["impeller.blade_height_m"] for r in nine], [r["annuli_13"] for r in nine],
+                        70.0, 80.0)
+    assert len(rows) == 1 and f"{w.edges[0]:.4g} [{w.intervals[0][0]:.4g}, {w.intervals[0][1]:.4g}]" in rows[0]
+    assert f"{w.edges[1]:.4g}" in rows[0] and "beyond the runs" not in rows[0]

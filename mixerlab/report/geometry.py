@@ -12,7 +12,9 @@ run: the sweep's settings, the seed and the measured numbers. Run files stay whe
 reads every RESULTS.json in the folder (so a fresh clone regenerates everything from the committed
 results), scores each record from its targets' values (record_score, so every score uses today's
 targets), groups the records by point, and writes `tables.md` (each point's mean and 95 % t interval
-over its seeds for every measure, and its Welch difference from the study's reference point) and
+over its seeds for every measure, and its Welch difference from the study's reference point; and, for
+each series of runs that differ in one setting only over at least 3 values, where a least-squares
+line through its seeds lies within each target's tolerance, with bootstrap intervals: `window`) and
 `tornado.png` (the differences of three measures, one bar an unknown, with their intervals).
 """
 from __future__ import annotations
@@ -21,7 +23,10 @@ import argparse
 import json
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from mixerlab.analysis.stats import mean_interval, welch_difference
 from mixerlab.io.sweep_file import load_sweep
@@ -209,6 +214,76 @@ def tornado(grouped: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+@dataclass(frozen=True)
+class Window:
+    """Where a least-squares line through a series' seeds lies inside a target's tolerance band: the
+    axis values at which it crosses the band's two edges, in increasing order (NaN for a flat line),
+    each with the 2.5-97.5 % of bootstrap fits (each axis value's seeds resampled), and the line's
+    slope [target unit / axis unit] and residual sd."""
+
+    edges: tuple[float, float]
+    intervals: tuple[tuple[float, float], tuple[float, float]]
+    slope: float
+    residual_sd: float
+
+
+def window(x, y, low: float, high: float, draws: int = 4000, seed: int = 1) -> Window:
+    """The Window of the line through (x, y) in [low, high]; x must hold at least two distinct values."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+
+    def edges(xs, ys):
+        slope, intercept = np.polyfit(xs, ys, 1)
+        if slope == 0:
+            return slope, intercept, (math.nan, math.nan)
+        return slope, intercept, tuple(sorted(((low - intercept) / slope, (high - intercept) / slope)))
+
+    slope, intercept, best = edges(x, y)
+    rng = np.random.default_rng(seed)
+    groups = [np.flatnonzero(x == v) for v in np.unique(x)]
+    fits = np.array([edges(x[pick], y[pick])[2] for pick in
+                     (np.concatenate([rng.choice(g, len(g)) for g in groups]) for _ in range(draws))])
+    spread = tuple(tuple(np.nanpercentile(fits[:, i], [2.5, 97.5])) for i in range(2))
+    dof = max(len(x) - 2, 1)
+    return Window(best, spread, float(slope), float(np.sqrt(np.sum((y - slope * x - intercept) ** 2) / dof)))
+
+
+def series(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    """The records that differ in one setting only, where it takes at least 3 values: (that setting,
+    the others as text) -> records."""
+    found: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        for axis, value in r["settings"].items():
+            if isinstance(value, (int, float)):
+                rest = ", ".join(dict.fromkeys(f"{k.split('.')[-1]} = {v:g}"
+                                               for k, v in sorted(r["settings"].items()) if k != axis))
+                found.setdefault((axis, rest), []).append(r)
+    return {k: rs for k, rs in found.items() if len({r["settings"][k[0]] for r in rs}) >= 3}
+
+
+def window_table(records: list[dict]) -> list[str]:
+    """Markdown: for each series and each target of its impeller, where the line through its seeds
+    lies within the target's tolerance (`window`); an edge outside the series' span is marked."""
+    from mixerlab.report.targets import TARGETS
+
+    lines = ["| series | target: paper +- tolerance | the line within it: from, to | slope, residual sd |",
+             "|---|---|---|---|"]
+    for (axis, rest), rs in sorted(series(records).items()):
+        impeller = rs[0].get("impeller") or "blade"
+        values = sorted({r["settings"][axis] for r in rs})
+        for t in (t for t in TARGETS if t.impeller == impeller):
+            seen = [r for r in rs if r.get(t.key) is not None and math.isfinite(float(r[t.key]))]
+            if len({r["settings"][axis] for r in seen}) < 3:
+                continue
+            w = window([r["settings"][axis] for r in seen], [float(r[t.key]) for r in seen],
+                       t.paper - t.tolerance, t.paper + t.tolerance)
+            ends = [f"{e:.4g} [{lo:.4g}, {hi:.4g}]" + ("" if values[0] <= e <= values[-1] else " (beyond the runs)")
+                    for e, (lo, hi) in zip(w.edges, w.intervals)]
+            lines.append(f"| {axis.split('.')[-1]} over {', '.join(f'{v:g}' for v in values)} ({len(seen)} runs); "
+                         f"{rest} | {t.name}: {t.paper:g} +- {t.tolerance:g} | {ends[0]}; {ends[1]} | "
+                         f"{w.slope:.3g}, {w.residual_sd:.3g} |")
+    return lines if len(lines) > 2 else []
+
+
 def render(folder: Path) -> Path:
     """tables.md and tornado.png for each RESULTS.json in folder (one section a sweep)."""
     lines = ["# The geometry study's tables (written by `python -m mixerlab.report.geometry render "
@@ -227,6 +302,11 @@ def render(folder: Path) -> Path:
             lines += [f"![tornado]({figure.name})", ""]
         else:
             lines += ["(No tornado plot yet: the reference point and another have not both run.)", ""]
+        windows = window_table(records)
+        if windows:
+            lines += ["Where a least-squares line through a series' seeds lies within each target's tolerance "
+                      "(`report.geometry.window`: 95 % of 4 000 bootstrap fits, each value's seeds resampled; "
+                      "with 3 seeds a value it understates the spread):", "", *windows, ""]
     out = folder / "tables.md"
     out.write_text("\n".join(lines))
     return out
