@@ -88,13 +88,16 @@ def measure(path: Path) -> dict:
 
 def record_score(record: dict) -> float:
     """A record's score against the paper: report.targets' score of its impeller's targets, read from
-    the record's keys. Records written before 2026-12-25 name no impeller: a disc's hold its core's
-    omega, a blade's hold none."""
+    the record's keys."""
     from mixerlab.report.targets import record_rows, score
 
+    return score(record_rows(record, _impeller(record)))
+
+
+def _impeller(record: dict) -> str:
+    """A record's impeller; records written before 2026-12-25 name none: a disc's hold its core's omega."""
     core = record.get("core_omega_ratio")
-    impeller = record.get("impeller") or ("disc" if core is not None and math.isfinite(core) else "blade")
-    return score(record_rows(record, impeller))
+    return record.get("impeller") or ("disc" if core is not None and math.isfinite(core) else "blade")
 
 
 def collect(sweep_dir: Path, out: Path, append: bool = False, reference: dict | None = None) -> int:
@@ -268,7 +271,7 @@ def window_table(records: list[dict]) -> list[str]:
     lines = ["| series | target: paper +- tolerance | the line within it: from, to | slope, residual sd |",
              "|---|---|---|---|"]
     for (axis, rest), rs in sorted(series(records).items()):
-        impeller = rs[0].get("impeller") or "blade"
+        impeller = _impeller(rs[0])
         values = sorted({r["settings"][axis] for r in rs})
         for t in (t for t in TARGETS if t.impeller == impeller):
             seen = [r for r in rs if r.get(t.key) is not None and math.isfinite(float(r[t.key]))]
