@@ -4,32 +4,23 @@ mixerlab.studies.sweep.QUIET.
 A sweep job's task waits on its `mixerlab run` process, so the cluster itself should cost nothing.
 This starts the sweep's local cluster (`sweep._client`, one worker), gives the worker a task that
 sleeps as a job's task waits, and reads the CPU time [s] of the driver (scheduler and client) and of
-each worker process from /proc over a window, after a warm-up. Linux only.
+each worker process (psutil, which Dask's distributed needs) over a window, after a warm-up.
 
     python benchmarks/dask_idle.py [--window-s 20] [--repeats 2]
 """
 
 import argparse
-import os
-import subprocess
 import time
+
+import psutil
 
 from mixerlab.studies.sweep import QUIET, _client
 
-TICK = os.sysconf("SC_CLK_TCK")
 
-
-def cpu_s(pid: int) -> float:
+def cpu_s(process: psutil.Process) -> float:
     """User + system CPU time [s] of a process."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK
-
-
-def descendants(pid: int) -> list[int]:
-    """Every process below pid."""
-    kids = [int(p) for p in subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()]
-    return kids + [d for k in kids for d in descendants(k)]
+    times = process.cpu_times()
+    return times.user + times.system
 
 
 def idle_share(quiet: bool, window_s: float) -> tuple[float, float]:
@@ -37,7 +28,8 @@ def idle_share(quiet: bool, window_s: float) -> tuple[float, float]:
     with _client(None, 1, quiet=quiet) as client:
         task = client.submit(time.sleep, window_s + 10, pure=False)
         time.sleep(5)  # warm-up: the worker has started and taken the task
-        me, kids = os.getpid(), descendants(os.getpid())
+        me = psutil.Process()
+        kids = me.children(recursive=True)
         before = {p: cpu_s(p) for p in [me, *kids]}
         start = time.perf_counter()
         time.sleep(window_s)

@@ -142,9 +142,14 @@ def _label(settings: dict, reference: dict) -> str:
     """The point's name: the settings that differ from the reference's, or 'reference'. A setting that
     only some sweeps of a results file move is missing from the others' records: at the base preset's.
     Settings named alike and moved alike (k_t of the particles and of the walls) are named once."""
-    moved = [f"{k.split('.')[-1]} = {v:g}" for k, v in settings.items() if reference.get(k) != v]
-    moved += [f"{k.split('.')[-1]} = the base's" for k, v in reference.items() if v is not None and k not in settings]
+    moved = [_setting(k, f"{v:g}") for k, v in settings.items() if reference.get(k) != v]
+    moved += [_setting(k, "the base's") for k, v in reference.items() if v is not None and k not in settings]
     return ", ".join(dict.fromkeys(moved)) or REFERENCE
+
+
+def _setting(key: str, value: str) -> str:
+    """A setting as the tables name it: its last key part = value."""
+    return f"{key.split('.')[-1]} = {value}"
 
 
 def points(records: list[dict], given: dict | None = None) -> tuple[dict, dict]:
@@ -257,8 +262,8 @@ def series(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
     for r in records:
         for axis, value in r["settings"].items():
             if isinstance(value, (int, float)):
-                rest = ", ".join(dict.fromkeys(f"{k.split('.')[-1]} = {v:g}"
-                                               for k, v in sorted(r["settings"].items()) if k != axis))
+                rest = ", ".join(dict.fromkeys(_setting(k, f"{v:g}") for k, v in sorted(r["settings"].items())
+                                               if k != axis))
                 found.setdefault((axis, rest), []).append(r)
     return {k: rs for k, rs in found.items() if len({r["settings"][k[0]] for r in rs}) >= 3}
 
