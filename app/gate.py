@@ -13,6 +13,10 @@ callbacks. So the lab checks each message before viser sees it:
 
 A refusal is told to that client only (a notification with the one-line message), and that client's
 control is set back to the server's value; nothing is applied and nothing is broadcast.
+
+A control's act gets the value its client sent (cast as viser casts it), not the control's value when
+the act runs: the server may have set that since (the replay's time slider follows its clock). Acts
+run one at a time, in the order their messages came, on a thread of the gate's.
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import viser
@@ -29,17 +34,20 @@ from viser import _messages
 log = logging.getLogger(__name__)
 
 Check = Callable[[object], None]
+Act = Callable[[object], None]
 
 
 @dataclass(frozen=True)
 class Control:
-    """A lab control: its name (for messages), its viser handle and the check of a sent value (raises
-    ValueError with one line); buttons have no value to check."""
+    """A lab control: its name (for messages), its viser handle, the check of a sent value (raises
+    ValueError with one line; buttons have no value to check) and the act that applies a sent value
+    that passed (may raise ValueError too: the state changed since the check)."""
 
     name: str
     handle: object
     check: Check | None = None
     public: bool = False  # any client may use it (a view button: it moves only that client's camera)
+    act: Act | None = None
 
 
 class RateLimit:
@@ -75,6 +83,7 @@ class ClientGate:
         self.limit = RateLimit(max_messages_per_s)
         self.refused: list[tuple[int, str]] = []  # (client id, message), the last 100: tests and logs read it
         self._told: dict[int, float] = {}  # when each client was last shown a refusal (at most one a second)
+        self._acts = ThreadPoolExecutor(1, thread_name_prefix="mixerlab-gate")  # in the order sent
         handlers = server._websock_server._incoming_handlers  # viser 1.1's dispatch table (pinned <1.2)
         self._gui_handlers = list(handlers.get(_messages.GuiUpdateMessage, []))
         for message_type in list(handlers):
@@ -83,8 +92,8 @@ class ClientGate:
         server.on_client_disconnect(lambda client: (self.limit.forget(client.client_id),
                                                     self._told.pop(client.client_id, None)))
 
-    def add(self, name: str, handle, check: Check | None = None, public: bool = False) -> None:
-        self.controls[handle._impl.uuid] = Control(name, handle, check, public)
+    def add(self, name: str, handle, check: Check | None = None, public: bool = False, act: Act | None = None) -> None:
+        self.controls[handle._impl.uuid] = Control(name, handle, check, public, act)
 
     def verdict(self, client_id: int, message: _messages.GuiUpdateMessage) -> str | None:
         """None if the update may go to viser, else why not (one line)."""
@@ -107,13 +116,27 @@ class ClientGate:
 
     async def _on_gui_update(self, client_id: int, message: _messages.GuiUpdateMessage) -> None:
         why = self.verdict(client_id, message)
-        if why is None:
-            for handler in self._gui_handlers:
-                done = handler(client_id, message)
-                if inspect.isawaitable(done):
-                    await done
+        if why is not None:
+            self.refuse(client_id, why, self.controls.get(message.uuid))
             return
-        self.refuse(client_id, why, self.controls.get(message.uuid))
+        control = self.controls[message.uuid]
+        state = control.handle._impl
+        value = message.updates["value"] if state.is_button else type(state.value)(message.updates["value"])
+        changed = state.is_button or value != state.value
+        for handler in self._gui_handlers:
+            done = handler(client_id, message)
+            if inspect.isawaitable(done):
+                await done
+        if control.act is not None and changed:
+            self._acts.submit(self._act, client_id, control, value)
+
+    def _act(self, client_id: int, control: Control, value) -> None:
+        try:
+            control.act(value)
+        except ValueError as exc:
+            self.refuse(client_id, str(exc), control)
+        except Exception:  # noqa: BLE001 - a failing act must not stop the ones after it
+            log.exception("%s: applying %r failed", control.name, value)
 
     async def _drop(self, client_id: int, message) -> None:
         self.refuse(client_id, f"{type(message).__name__}: not used by this lab", None)
@@ -133,3 +156,7 @@ class ClientGate:
         if now - self._told.get(client_id, -1.0) >= 1.0:
             self._told[client_id] = now
             client.add_notification("Refused", why, auto_close_seconds=6.0, color="red")
+
+    def close(self) -> None:
+        """Stop taking acts; one running finishes."""
+        self._acts.shutdown(wait=False, cancel_futures=True)

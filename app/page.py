@@ -91,22 +91,10 @@ class Page:
                                          "same mixer: orbit it with the mouse, or use the view buttons.")
 
     def _wire(self, handle, name: str, check, act, camera: bool = False) -> None:
-        """Put handle behind the gate with check (a sent value's rule) and call act() on a change a
-        client sent that passed it (not on a value the server set). act may still refuse (the state
-        changed since the gate looked): then that client is told, as by the gate."""
-        self.gate.add(name, handle, check, public=camera)
-        if act is None:
-            return
-
-        def on_change(event) -> None:
-            if event.client_id is None:
-                return
-            try:
-                act()
-            except ValueError as exc:
-                self.gate.refuse(event.client_id, str(exc), self.gate.controls[handle._impl.uuid])
-
-        (handle.on_click if handle._impl.is_button else handle.on_update)(on_change)
+        """Put handle behind the gate with check (a sent value's rule) and call act(value) with each
+        value a client sent that passed it and changed it (not on a value the server set; see app.gate).
+        act may still refuse (the state changed since the gate looked): then that client is told."""
+        self.gate.add(name, handle, check, public=camera, act=act)
 
     def _view_buttons(self) -> None:
         """Top and side view buttons: each moves only the camera of the page that clicked it."""
@@ -144,5 +132,6 @@ class Page:
                 client.camera.look_at = (cx, 0.0, 0.2 * height)
 
     def close(self) -> None:
-        """Stop the web server."""
+        """Stop the web server and the gate's thread."""
         self.server.stop()
+        self.gate.close()

@@ -122,14 +122,11 @@ class ReplayServer(Page):
         self._classroom_note()
         self.status_md = gui.add_markdown("starting…")
 
-        self._wire(self.play_btn, "Play", None, replay.play)
-        self._wire(self.pause_btn, "Pause", None, replay.pause)
-        self._wire(self.speed_slider, "speed", check_speed,
-                   lambda: replay.set_speed(self.speed_slider.value))
-        self._wire(self.time_slider, "time", lambda v: check_seek(v, replay.start_s, replay.end_s),
-                   lambda: replay.seek(self.time_slider.value))
-        self._wire(self.colouring_dd, "colouring", controls.check_colouring,
-                   lambda: replay.set_colouring(self.colouring_dd.value))
+        self._wire(self.play_btn, "Play", None, lambda _: replay.play())
+        self._wire(self.pause_btn, "Pause", None, lambda _: replay.pause())
+        self._wire(self.speed_slider, "speed", check_speed, replay.set_speed)
+        self._wire(self.time_slider, "time", lambda v: check_seek(v, replay.start_s, replay.end_s), replay.seek)
+        self._wire(self.colouring_dd, "colouring", controls.check_colouring, replay.set_colouring)
 
     # ----- drawing (the replay's subscriber thread) -----------------------------------------
     def _draw(self, view: ReplayView) -> None:

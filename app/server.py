@@ -125,22 +125,21 @@ class LabServer(Page):
         self.status_md = gui.add_markdown("starting…")
 
         self._wire(self.impeller_dd, "impeller", lambda v: controls.check_choice("impeller", v, ctrl.impellers),
-                   lambda: ctrl.set_impeller(self.impeller_dd.value))
+                   ctrl.set_impeller)
         self._wire(self.rpm_slider, "rpm", lambda v: controls.check_rpm(v, ctrl.config, ctrl.dt_fraction),
-                   lambda: ctrl.set_rpm(self.rpm_slider.value))
-        self._wire(self.colouring_dd, "colouring", controls.check_colouring,
-                   lambda: ctrl.set_colouring(self.colouring_dd.value))
-        self._wire(self.pause_btn, "Pause", None, ctrl.pause)
-        self._wire(self.resume_btn, "Resume", None, ctrl.resume)
-        self._wire(self.step_btn, "Step once", None, ctrl.step_once)
-        self._wire(self.reset_btn, "Reset", None, ctrl.reset)
-        self._wire(self.recolour_btn, "Recolour", None, ctrl.recolour)
+                   ctrl.set_rpm)
+        self._wire(self.colouring_dd, "colouring", controls.check_colouring, ctrl.set_colouring)
+        self._wire(self.pause_btn, "Pause", None, lambda _: ctrl.pause())
+        self._wire(self.resume_btn, "Resume", None, lambda _: ctrl.resume())
+        self._wire(self.step_btn, "Step once", None, lambda _: ctrl.step_once())
+        self._wire(self.reset_btn, "Reset", None, lambda _: ctrl.reset())
+        self._wire(self.recolour_btn, "Recolour", None, lambda _: ctrl.recolour())
         self._wire(self.preset_dd, "preset", lambda v: controls.check_choice("preset", v, self.presets), None)
         self._wire(self.count_num, "particles", controls.check_count, None)
         self._wire(self.rebuild_btn, "Rebuild", lambda _: self.rebuilds.take(),
-                   lambda: ctrl.rebuild(preset=self.preset_dd.value, count=self.count_num.value))
+                   lambda _: ctrl.rebuild(preset=self.preset_dd.value, count=self.count_num.value))
         self._wire(self.quality_slider, "dt/t_c", lambda v: controls.check_quality(v, ctrl.config, ctrl.rpm),
-                   lambda: ctrl.set_quality(self.quality_slider.value))
+                   ctrl.set_quality)
 
     # ----- drawing (the controller's subscriber thread) -------------------------------------
     def _draw(self, snap: Snapshot) -> None:

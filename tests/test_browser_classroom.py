@@ -137,8 +137,10 @@ def test_every_page_draws_the_particles_and_the_chart_lines(room):
     lab.controller.recolour()
     pages["teacher"].wait_for_timeout(6000)  # a few points of % mixed after the recolour
     for name, page in pages.items():
-        coloured, _ = particle_pixels(page.screenshot())
-        assert coloured > 2000, f"{name}: only {coloured} particle-coloured pixels"
+        deadline = time.monotonic() + 90  # a software-rendered page may still be drawing its first frames
+        while (coloured := particle_pixels(page.screenshot())[0]) <= 2000 and time.monotonic() < deadline:
+            page.wait_for_timeout(1000)
+        assert coloured > 2000, f"{name}: only {coloured} particle-coloured pixels after 90 s"
         img = chart_pixels(page)
         for series, rgb in STROKES.items():
             drawn = int((np.linalg.norm(img - np.array(rgb, float), axis=-1) < 40).sum())

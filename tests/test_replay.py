@@ -109,6 +109,26 @@ def test_seeking_shows_the_frame_of_that_time(smoke):
     assert page.time_slider.value == pytest.approx(0.5 * (times[15] + times[16]))
 
 
+def test_a_seek_goes_to_the_time_sent_even_if_the_clock_moved_the_slider_since(smoke):
+    """The clock sets the time slider as the page draws. A draw that lands after viser took a client's
+    value but before the seek ran must not turn the seek into one to the drawn time (CI once lost a
+    seek so: the curve's progress redraws a paused page)."""
+    replay, page, client, run = smoke
+    shown = float(run.times[3])
+    replay.seek(shown)
+    drawn_at(page, shown)
+    state, sync = page.time_slider._impl, page.time_slider._impl.sync_cb
+
+    def a_draw_lands_now(client_id, updates):  # viser calls this once it has applied the client's value
+        page.time_slider.value = shown  # as the drawing thread does
+        if sync is not None:
+            sync(client_id, updates)
+
+    state.sync_cb = a_draw_lands_now
+    client.update(uuid(page.time_slider), value=float(run.times[12]))
+    assert drawn_at(page, float(run.times[12])).scenes[0].status["frame"] == 12
+
+
 def test_the_colouring_switch_changes_the_colours_and_not_the_positions(smoke):
     replay, page, client, run = smoke
     rc = int(np.flatnonzero(run.observables["stage"] >= 3)[0])
