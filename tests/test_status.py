@@ -14,6 +14,9 @@ import numpy as np
 import pytest
 
 from mixerlab.io import RunWriter, load_checkpoint, mark_stopped, read_run
+from mixerlab.model.frame import Frame
+from mixerlab.runner.status import run_status
+from mixerlab.settings.config import Config
 from mixerlab.report.measures import analyze_run
 from mixerlab.report.reproduction import analyze
 
@@ -62,7 +65,8 @@ def test_a_finished_run_is_complete_and_its_rate_comes_from_its_wall_times(finis
     assert (row["state"], row["stage"], row["percent_done"], row["remaining_s"]) == ("complete", "run", 100.0, 0.0)
     assert row["steps"] == row["end_steps"] == run.steps[-1] and row["particles"] == run.n_particles
     last = slice(-20, None)
-    assert row["steps_per_s"] == pytest.approx(np.ptp(run.steps[last]) / np.ptp(wall[last]), rel=1e-12)
+    rates = np.diff(run.steps[last]) / np.diff(wall[last])
+    assert row["steps_per_s"] == pytest.approx(np.median(rates), rel=1e-12)
     assert row["particle_steps_per_s"] == pytest.approx(row["steps_per_s"] * run.n_particles, rel=1e-12)
     summary = analyze(out, out.parent / "report")  # the report names the run's largest overlap and when
     k = int(np.argmax(run.observables["max_overlap"]))
@@ -73,6 +77,23 @@ def test_a_finished_run_is_complete_and_its_rate_comes_from_its_wall_times(finis
             in (out.parent / "report" / "report.md").read_text())
     table = _mixerlab("status", out)
     assert table.returncode == 0 and f"| {out} | complete | run | 0.230 of 0.230 | 100.0 % |" in table.stdout
+
+
+def test_an_hours_pause_within_the_last_frames_leaves_the_rate_alone(tmp_path):
+    """A run file written at 200 steps a wall second, 100 steps a frame, paused for an hour between
+    two of its last 20 frames (as `kill -STOP` pauses a run while CI runs: the wall clock runs on)."""
+    path, n = tmp_path / "paused.h5", 50
+    wall = 0.5 * np.arange(30) + np.where(np.arange(30) >= 25, 3600.0, 0.0)
+    with RunWriter(path, radius=np.full(n, 0.0015), parameters=Config.from_toml(SMOKE).to_dict(), provenance={},
+                   observables=["stage", "wall_s"]) as writer:
+        for k in range(30):
+            zeros = np.zeros((n, 3))
+            writer.write_frame(Frame(t=k * 100 * 1e-5, step=k * 100, x=zeros, v=zeros, omega=zeros,
+                                     radius=np.full(n, 0.0015), labels=np.zeros(n, np.int32), impeller_angle=0.0,
+                                     rpm=0.0), {"stage": 0.0, "wall_s": float(wall[k])})
+    status = run_status(path)
+    assert status.steps_per_s == pytest.approx(200.0, rel=1e-12)
+    assert status.remaining_s == pytest.approx((status.end_steps - 2900) / 200.0, rel=1e-12)
 
 
 def test_running_then_stopped_and_resumed_with_its_wall_time_carried_on(tmp_path):

@@ -30,8 +30,8 @@ class RunStatus:
     """One run file's standing. state: "complete", "running", "guard stop", "stopped" (a checkpoint
     to --resume from) or "stopped, no checkpoint"; detail says more in words. t_s, end_s: last
     frame's and the protocol's end time [s]; steps, end_steps likewise in steps; stage: the last
-    frame's stage; steps_per_s, particle_steps_per_s: over the last RATE_FRAMES frames of wall time
-    (NaN when the file has no wall_s series, e.g. from a MixerLab before it); remaining_s: the wall
+    frame's stage; steps_per_s, particle_steps_per_s: the median rate of the last RATE_FRAMES frames
+    of wall time (NaN when the file has no wall_s series, e.g. from a MixerLab before it); remaining_s: the wall
     time [s] the rest of the protocol takes at that rate (0 when complete, NaN when unknown)."""
 
     path: str
@@ -76,14 +76,16 @@ def run_status(path: Path) -> RunStatus:
 
 
 def _steps_per_second(run) -> float:
-    """Steps per wall-clock second over the last RATE_FRAMES frames that have a wall time; NaN if none."""
+    """Steps per wall-clock second: the median of the rates of the last RATE_FRAMES frame intervals
+    that have wall times, so that a pause within a few of them (a SIGSTOP, a machine asleep: the
+    wall clock runs on) leaves it alone; NaN if none."""
     wall = run.observables.get(WALL)
     if wall is None:
         return math.nan
     known = np.flatnonzero(np.isfinite(wall))[-RATE_FRAMES:]
-    if known.size < 2 or wall[known[-1]] <= wall[known[0]]:
-        return math.nan
-    return float((run.steps[known[-1]] - run.steps[known[0]]) / (wall[known[-1]] - wall[known[0]]))
+    dt, dn = np.diff(wall[known]), np.diff(run.steps[known])
+    rates = dn[dt > 0] / dt[dt > 0]
+    return float(np.median(rates)) if rates.size else math.nan
 
 
 def _state(path: Path, run, finished: bool) -> tuple[str, str]:
