@@ -55,3 +55,21 @@ def test_white_noise_false_alarms_are_uniform_and_a_line_is_not_noise():
         assert abs(np.mean(alarms <= p) - p) < 3 * np.sqrt(p * (1 - p) / 400)
     peak = dominant_frequency(t, np.sin(2 * np.pi * 2.5 * t) + rng.standard_normal(t.size), fmin=0.8)
     assert peak.hz == pytest.approx(2.5, abs=0.1) and peak.false_alarm == pytest.approx(1 / 500)
+
+
+def test_several_series_pool_their_power_and_their_false_alarm_is_still_uniform():
+    """Four series sharing a 2.5 Hz line, each at its own phase, in unit noise of their own: the pooled
+    spectrum finds the line where no series alone does (at this noise), and the false alarm of four white-noise
+    series is uniform on (0, 1], as for one (3 binomial standard deviations over 400 records)."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 8.0, 1 / 20)
+    phases = rng.uniform(0, 2 * np.pi, 4)
+    rows = 0.4 * np.sin(2 * np.pi * 2.5 * t + phases[:, None]) + rng.standard_normal((4, t.size))
+    pooled = dominant_frequency(t, rows, fmin=0.8)
+    assert pooled.hz == pytest.approx(2.5, abs=0.05) and pooled.false_alarm < 0.01
+    assert pooled.amplitude == pytest.approx(0.4, rel=0.3)
+    assert min(dominant_frequency(t, row, fmin=0.8).false_alarm for row in rows) > 0.05  # none alone stands out here
+    alarms = np.array([dominant_frequency(t, rng.standard_normal((4, t.size)), fmin=0.8).false_alarm
+                       for _ in range(400)])
+    for p in (0.05, 0.2, 0.5):
+        assert abs(np.mean(alarms <= p) - p) < 3 * np.sqrt(p * (1 - p) / 400)

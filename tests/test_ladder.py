@@ -26,7 +26,7 @@ def test_ladder_puts_the_rungs_side_by_side():
     assert "12, 0.13" in lines["| blade: mean torque [mN m], power [W] in the run stage"]
     overlap = lines["| blade: largest overlap of the run [% of a contact diameter]"]
     assert "| - | 12.3 | 12.3 (incomplete, 6.6 rev) | not run |" in overlap
-    assert "- / -" in lines["| blade: dominant oscillation of the centroid radius / of the quadrant CoV [Hz]"]
+    assert "- / - / -" in lines["| blade: dominant oscillation of the quadrants' centroid radii / of their mean / of the quadrant CoV [Hz]"]
 
 
 def test_every_rung_of_the_ladder_has_its_four_checked_presets():

@@ -50,6 +50,9 @@ def test_rigid_rotation_report(tmp_path, drawn):
     assert summary["core_omega_by_layer_rad_s"] == pytest.approx([spin] * 8, rel=1e-5)
     assert summary["core_spin_by_layer_rad_s"] == pytest.approx([0.0] * 8, abs=1e-12)
     analysis = analyze_run(tmp_path / "rigid.h5")
+    # the quadrants' centroids turn with the bed, at its spin over the impeller's 100 rpm
+    assert analysis.centroid_omega_ratio == pytest.approx(spin / (100 * 2 * math.pi / 60), rel=1e-5)
+    assert summary["centroid_omega_over_impeller"] == pytest.approx(analysis.centroid_omega_ratio, rel=1e-12)
     assert analysis.first_layer.spin == pytest.approx(np.zeros(len(analysis.t)), abs=1e-12)
     assert analysis.first_layer.omega_second == pytest.approx(np.full(len(analysis.t), spin), rel=1e-5)
     # turning rigidly about the axis keeps every particle in or out of the core's first layer

@@ -18,8 +18,11 @@ def analysis(impeller="blade", **over):
     R, d = 0.07, 0.0042
     t = rev * 60.0 / 100.0
     fall = np.where(rev < 3, 0.4, np.where(rev < 5, 0.2 * (1 + np.cos(np.pi * (rev - 3) / 2)), 0.0))
-    ripple = 0.5 * np.sin(2 * np.pi * 2.5 * t) + 0.1 * np.random.default_rng(0).standard_normal(rev.size)
-    centroid = ((0.1 + fall) * R / d + ripple)[:, None] * np.ones((1, 4))  # 0.1 R from rev 5 on, a 2.5 Hz line
+    # each quadrant's centroid: 0.1 R from rev 5 on, a 2.5 Hz line, in step in opposite quadrants and half a
+    # period apart in neighbouring ones (so their mean holds none of it), and noise of its own
+    phase = np.pi * np.arange(4)
+    ripple = 0.5 * np.sin(2 * np.pi * 2.5 * t[:, None] + phase) + 0.1 * np.random.default_rng(0).standard_normal((rev.size, 4))
+    centroid = ((0.1 + fall) * R / d)[:, None] + ripple
     r = np.arange(0.025, 1.0, 0.05)
     omega_d = 10.44
     omega = np.where(r < 0.52, omega_d, 0.5 * omega_d)  # rigid out to the 0.475 bin, slow past it
@@ -30,7 +33,7 @@ def analysis(impeller="blade", **over):
     base = dict(impeller=impeller, revolutions=rev, t=t, series=series, centroid_radius_d=centroid, diameter_m=d,
                 shell_radius_m=R, rpm=100.0, oscillation={"quadrant_cov": (2.5, 0.01)}, omega_r=r, omega=omega,
                 knight_omega=omega_d, percent_mixed_at=lambda c: {"quadrants": 90.0, "annuli": 70.0}[c],
-                blade_surface=None, bulk_omega_ratio=0.25)
+                blade_surface=None, bulk_omega_ratio=0.25, centroid_omega_ratio=0.2)
     if impeller == "blade":  # a surface 20 mm high with a heap 8 mm higher over the 30 deg ahead of each arm
         angle = np.arange(-87.5, 90.0, 5.0)
         base["blade_surface"] = (angle, 0.020 + 0.008 * ((angle > 0) & (angle < 30)))
@@ -74,12 +77,22 @@ def test_distances_and_the_score():
     assert targets.run_targets(analysis("disc")).keys() == {t.name for t in targets.TARGETS if t.impeller == "disc"}
 
 
+def test_the_oscillation_is_read_on_each_quadrants_centroid_not_on_their_mean():
+    """Figure 9 plots each quadrant's centroid radius. The fixture's quadrants carry the 2.5 Hz line in
+    antiphase pairs, as the blade's two arms drive them, so their mean carries none of it: the target
+    still finds 1.5, while the mean's highest peak is noise."""
+    a = analysis()
+    assert targets.oscillation_ratio(a) == pytest.approx(1.5, rel=0.02)
+    mean = targets.line(a, np.mean(a.centroid_radius_d, axis=1))
+    assert mean.false_alarm > targets.FALSE_ALARM or abs(mean.hz - 2.5) > 0.1
+    assert mean.amplitude < 0.1 * targets.line(a, a.centroid_radius_d).amplitude
+
+
 def test_a_centroid_without_a_line_has_no_oscillation():
     """Noise alone on the centroid is no oscillation of the paper's: the target is left unmeasured, and
     the mixing rate is smoothed over RATE_SMOOTHING_REV in its place."""
     a = analysis()
-    noise = np.random.default_rng(1).standard_normal(a.revolutions.size)
-    a.centroid_radius_d = (2.0 + noise)[:, None] * np.ones((1, 4))
+    a.centroid_radius_d = 2.0 + np.random.default_rng(1).standard_normal((a.revolutions.size, 4))
     assert targets.oscillation_false_alarm(a) > 0.05
     assert math.isnan(targets.oscillation_ratio(a))
     assert math.isnan(targets.measure_targets({"blade": a})[4]["distance"])

@@ -1,5 +1,6 @@
-"""Oscillations of a time series (e.g. blade-passage ripples on a CoV or centroid curve): the dominant
-frequency, its amplitude, and how likely noise alone would give a peak that high."""
+"""Oscillations of a time series, or of several sampled together (e.g. blade-passage ripples on a CoV
+or on each quadrant's centroid curve): the dominant frequency, its amplitude, and how likely noise
+alone would give a peak that high."""
 from __future__ import annotations
 
 import functools
@@ -25,31 +26,36 @@ def dominant_frequency(
     detrend_degree: int = 3,
     pad_factor: int = 8,
 ) -> Peak:
-    """The highest spectral peak of y(t) above fmin [Hz] (DC excluded).
+    """The highest spectral peak of y(t) above fmin [Hz] (DC excluded). y is one series (n,) or k
+    series sampled at the same t (k, n), whose powers are averaged: a line they share stands out of
+    their separate noise, whatever its phase in each (the mean of the series would cancel a line
+    that is out of phase between them).
 
-    Steps: resample onto a uniform grid of len(t) points with np.interp (so t may be
+    Steps: resample each series onto a uniform grid of len(t) points with np.interp (so t may be
     non-uniform, increasing); subtract a least-squares polynomial of degree
     detrend_degree in time (removes smooth trends such as an exponential decay over the
     record; their residual leaks only into the lowest frequencies, which fmin [Hz] can
-    exclude); apply a Hann window; zero-pad to pad_factor times the length; rFFT.
-    The peak is refined by a parabola through the log magnitudes of the three bins around
+    exclude); apply a Hann window; zero-pad to pad_factor times the length; rFFT; average the k
+    powers. The peak is refined by a parabola through the log magnitudes of the three bins around
     it (exact for a Gaussian-like peak, sub-bin accurate for Hann). The amplitude is that
-    of a sinusoid: 2 |X| / sum(window).
+    of a sinusoid (the rms over the k series): 2 |X| / sum(window).
 
     The false alarm tests the peak against white noise: its height over the band's median power
-    (bins above fmin), beside the same ratio in SURROGATES series of white noise of the same length
-    put through the same steps; it is the share of them, (k + 1) / (SURROGATES + 1), whose ratio is
-    as high. Noise redder than white over the band makes it optimistic.
+    (bins above fmin), beside the same ratio in SURROGATES sets of k series of white noise of the
+    same length put through the same steps: (m + 1) / (SURROGATES + 1), where m of them stand as
+    high. Noise redder than white over the band makes it optimistic, and so does
+    noise that the k series share.
     """
     t = np.asarray(t, dtype=float)
+    rows = np.atleast_2d(np.asarray(y, dtype=float))
     n = t.size
     tu = np.linspace(t[0], t[-1], n)
     dt = tu[1] - tu[0]
     n_fft = pad_factor * n
     freqs = np.fft.rfftfreq(n_fft, dt)
     allowed = freqs > (0.0 if fmin is None else fmin)
-    spectrum = _spectrum(np.interp(tu, t, np.asarray(y, dtype=float)), detrend_degree, n_fft)
-    magnitude = np.abs(spectrum[0])
+    resampled = np.array([np.interp(tu, t, row) for row in rows])
+    magnitude = np.sqrt(np.mean(np.abs(_spectrum(resampled, detrend_degree, n_fft)) ** 2, axis=0))
 
     k = int(np.argmax(np.where(allowed, magnitude, -np.inf)))
     peak_bin, peak_mag = float(k), magnitude[k]
@@ -58,7 +64,7 @@ def dominant_frequency(
         delta = 0.5 * (a - c) / (a - 2.0 * b + c)
         peak_bin, peak_mag = k + delta, np.exp(b - 0.25 * (a - c) * delta)
     height = _peak_over_median(magnitude[None, allowed])[0]
-    noise = _noise_heights(n, detrend_degree, n_fft, int(np.argmax(allowed)))
+    noise = _noise_heights(n, len(rows), detrend_degree, n_fft, int(np.argmax(allowed)))
     false_alarm = (noise.size - np.searchsorted(noise, height) + 1) / (SURROGATES + 1)
     return Peak(peak_bin / (n_fft * dt), 2.0 * peak_mag / np.hanning(n).sum(), float(false_alarm))
 
@@ -72,10 +78,12 @@ def _spectrum(rows: np.ndarray, detrend_degree: int, n_fft: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _noise_heights(n: int, detrend_degree: int, n_fft: int, first_bin: int) -> np.ndarray:
-    """The sorted peak-over-median heights of SURROGATES white-noise series of n samples, from first_bin up."""
-    noise = np.abs(_spectrum(np.random.default_rng(0).standard_normal((SURROGATES, n)), detrend_degree, n_fft))
-    return np.sort(_peak_over_median(noise[:, first_bin:]))
+def _noise_heights(n: int, k: int, detrend_degree: int, n_fft: int, first_bin: int) -> np.ndarray:
+    """The sorted peak-over-median heights of SURROGATES sets of k white-noise series of n samples
+    (their powers averaged, as dominant_frequency's), from first_bin up."""
+    noise = np.random.default_rng(0).standard_normal((SURROGATES * k, n))
+    power = (np.abs(_spectrum(noise, detrend_degree, n_fft)) ** 2).reshape(SURROGATES, k, -1).mean(axis=1)
+    return np.sort(_peak_over_median(np.sqrt(power[:, first_bin:])))
 
 
 def _peak_over_median(magnitude: np.ndarray) -> np.ndarray:

@@ -74,9 +74,10 @@ def rows(runs: dict[str, dict[str, dict]]) -> list[tuple[str, str, list[str]]]:
         out.append(line(f"{impeller}: revolutions until the quadrant centroids reach half their radius",
                         "just over 1 (disc)" if impeller == "disc" else "-", impeller,
                         lambda s: _fmt(_get(s, "centroid_half_revolutions"), ".1f")))
-    out.append(line("blade: dominant oscillation of the centroid radius / of the quadrant CoV [Hz]",
-                    f"{PAPER_OSCILLATION_HZ} Hz", "blade",
-                    lambda s: f"{_fmt(_get(s, 'oscillation', 'centroid_radius', 'hz'), '.2f')} / "
+    out.append(line("blade: dominant oscillation of the quadrants' centroid radii / of their mean / of the "
+                    "quadrant CoV [Hz]", f"{PAPER_OSCILLATION_HZ} Hz", "blade",
+                    lambda s: f"{_fmt(_get(s, 'oscillation', 'quadrant_centroids', 'hz'), '.2f')} / "
+                              f"{_fmt(_get(s, 'oscillation', 'centroid_radius', 'hz'), '.2f')} / "
                               f"{_fmt(_get(s, 'oscillation', 'quadrant_cov', 'hz'), '.2f')}"))
     for impeller in ("blade", "disc"):
         out.append(line(f"{impeller}: settled bed depth [mm], solids fraction", "25 mm", impeller,

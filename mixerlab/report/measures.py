@@ -18,6 +18,7 @@ from mixerlab.analysis import (
     angular_velocity_profile,
     as_impeller_multiple,
     centroid_radius_in_diameters,
+    centroids,
     core_layer_profile,
     exponential_mixing_constant,
     knight_omega,
@@ -122,6 +123,7 @@ class RunAnalysis:
     core_layers: tuple[np.ndarray, np.ndarray] | None = None  # core omega_z and spin about r_hat [rad/s] by layer
     first_layer: FirstLayer | None = None  # the core's first layer against time
     blade_surface: tuple[np.ndarray, np.ndarray] | None = None  # a blade run's surface [m] by angle from the blade [deg]
+    centroid_angle: np.ndarray | None = None  # (frames, 4) each quadrant centroid's azimuth [rad], unwrapped
 
     @property
     def complete(self) -> bool:
@@ -171,6 +173,7 @@ class RunAnalysis:
             "omega_core_over_impeller": float(np.mean(core)) / spin if len(core) and spin else math.nan,
             "knight_omega_rad_s": self.knight_omega,
             "bulk_omega_over_impeller": self.bulk_omega_ratio,
+            "centroid_omega_over_impeller": self.centroid_omega_ratio,
             "impeller_omega_rad_s": spin,
             "settled_bed_depth_m": self.settled_bed[0], "settled_solids_fraction": self.settled_bed[1],
             "mixing_constant_per_rev": {c: exponential_mixing_constant(self.revolutions, s.cov, s.cov_r)[0]
@@ -200,6 +203,17 @@ class RunAnalysis:
         if not spin or not seen.any():
             return math.nan
         return float(np.average(self.omega[seen], weights=self.omega_counts[seen]) / spin)
+
+    @property
+    def centroid_omega_ratio(self) -> float:
+        """How fast the quadrants' centroids turn about the axis over the impeller's omega: the slope of
+        each one's unwrapped azimuth over the run stage (least squares), averaged over the four. A
+        blade of `arms` arms passes a centroid arms x (1 - this) times a revolution (NaN without one)."""
+        spin = rpm_to_rad_s(self.rpm)
+        if self.centroid_angle is None or not spin or len(self.t) < 2:
+            return math.nan
+        turning = [np.polyfit(self.t, a, 1)[0] for a in self.centroid_angle.T if np.isfinite(a).all()]
+        return float(np.mean(turning) / spin) if turning else math.nan
 
     def centroid_half_revolutions(self) -> float:
         """Revolutions after the recolour until the quadrants' mean centroid radius first falls to half
@@ -241,6 +255,9 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
                            knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
     analysis.core_layers, analysis.first_layer = _core_layers(run, frames, window, R, diameter)
     analysis.oscillation = _oscillations(analysis)
+    xy = np.array([centroids(run.positions[k].astype(np.float64), labels["quadrants"], COLOUR_CLASSES)[:, :2]
+                   for k in frames])
+    analysis.centroid_angle = np.unwrap(np.arctan2(xy[..., 1], xy[..., 0]), axis=0)
     config = Config.from_dict(params)
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), duration_s(config)
     analysis.reached_end = reached_end(config, int(run.steps[-1]), float(run.times[-1]))
@@ -391,9 +408,11 @@ def _series(states, t: np.ndarray, rpm: float) -> ColouringSeries:
 
 
 def _oscillations(a: RunAnalysis) -> dict[str, Peak]:
-    """The dominant oscillation of the quadrant CoV and of the quadrants' mean centroid radius over the
-    whole run stage (report.targets.line: less a running mean over one revolution, which keeps the
-    blade-passing oscillation the paper reports; peaks below half the impeller frequency ignored)."""
-    series = {"quadrant_cov": a.series["quadrants"].cov, "centroid_radius": np.nanmean(a.centroid_radius_d, axis=1)}
+    """The dominant oscillation over the whole run stage of the quadrant CoV, of the four quadrants'
+    centroid radii (their powers averaged: Figure 9's curves, the target's reading) and of their mean
+    (report.targets.line: less a running mean over one revolution, which keeps the blade-passing
+    oscillation the paper reports; peaks below half the impeller frequency ignored)."""
+    series = {"quadrant_cov": a.series["quadrants"].cov, "quadrant_centroids": a.centroid_radius_d,
+              "centroid_radius": np.nanmean(a.centroid_radius_d, axis=1)}
     peaks = {name: line(a, y) for name, y in series.items()}
     return {name: peak for name, peak in peaks.items() if peak is not None}

@@ -76,27 +76,37 @@ def centroid_plateau(analysis) -> float:
 
 
 def line(analysis, y, until_rev: float = math.inf) -> Peak | None:
-    """The dominant oscillation (analysis.signals.Peak) of y, a value a frame from the recolour on, up
-    to until_rev revolutions: y less its running mean over one revolution (which keeps the blade's
-    passage), peaks under half the rotation rate ignored. None where the record is too short."""
+    """The dominant oscillation (analysis.signals.Peak) of y, a value a frame from the recolour on (or
+    k values a frame, (frames, k): their powers averaged), up to until_rev revolutions: y less its
+    running mean over one revolution (which keeps the blade's passage), peaks under half the rotation
+    rate ignored. None where the record is too short."""
     f_imp = abs(analysis.rpm) / 60.0
     keep = np.asarray(analysis.revolutions) <= until_rev
     if f_imp == 0 or keep.sum() < 16:
         return None
-    t, residual = ripple(np.asarray(analysis.t)[keep], np.asarray(y)[keep], 1.0 / f_imp)
-    return dominant_frequency(t, residual, fmin=0.5 * f_imp) if len(t) >= 16 else None
+    columns = np.asarray(y, dtype=float)[keep].reshape(int(keep.sum()), -1).T
+    columns = columns[np.isfinite(columns).all(axis=1)]  # a quadrant with no centroid (empty) is left out
+    if len(columns) == 0:
+        return None
+    t = np.asarray(analysis.t)[keep]
+    residuals = [ripple(t, column, 1.0 / f_imp) for column in columns]
+    t = residuals[0][0]
+    return dominant_frequency(t, np.array([r for _, r in residuals]), fmin=0.5 * f_imp) if len(t) >= 16 else None
 
 
 def _centroid_line(analysis) -> Peak | None:
-    return line(analysis, np.nanmean(analysis.centroid_radius_d, axis=1))
+    return line(analysis, analysis.centroid_radius_d)
 
 
 def oscillation_ratio(analysis) -> float:
     """The run's oscillation over the impeller's rotation rate (paper: 2.5 Hz at 100 rpm, 1.5), read on
-    the quadrants' mean centroid radius over the whole run stage, whose oscillation "has the same
-    frequency as that already seen in figure 7(c)" (the CoV), "representing the bulk periodic flow of
-    the bed" (line 163). NaN unless its line stands above white noise (false alarm under FALSE_ALARM).
-    The centroid's line is the clearer of the two (docs/GEOMETRY.md, "The blade's oscillation")."""
+    the four quadrants' centroid radii over the whole run stage, their powers averaged: Figure 9 plots
+    "the radial centroid positions for each particle quadrant" (line 167), and "the sinusoidal
+    oscillation visible in the centroid curves has the same frequency as that already seen in figure
+    7(c)" (line 163). Not on their mean: the blade's two arms meet opposite quadrants together and
+    neighbouring ones half a passage apart, so the mean cancels most of the line (on the mid runs its
+    amplitude is a tenth of each quadrant's; docs/GEOMETRY.md, "The blade's oscillation"). NaN
+    unless the line stands above white noise (false alarm under FALSE_ALARM)."""
     peak = _centroid_line(analysis)
     if peak is None or peak.false_alarm >= FALSE_ALARM:
         return math.nan
@@ -164,8 +174,8 @@ TARGETS = (
     Target("disc quadrants, % mixed at 13 rev", "disc", 65.0, 5.0, "Table 1", _table_1("quadrants"), "quadrants_13"),
     Target("disc annuli, % mixed at 13 rev", "disc", 7.0, 5.0, "Table 1", _table_1("annuli"), "annuli_13"),
     Target("blade oscillation / rotation rate", "blade", 1.5, 0.15,
-           "p. 151: 2.5 Hz, 'between 1 and 2 times the blade rotation rate'; p. 163: the centroid's has "
-           "'the same frequency'", oscillation_ratio, "oscillation_centroid_ratio"),
+           "p. 151: 2.5 Hz, 'between 1 and 2 times the blade rotation rate'; p. 163: the centroid curves' "
+           "(each quadrant's, Fig. 9) has 'the same frequency'", oscillation_ratio, "oscillation_centroid_ratio"),
     Target("blade quadrant mixing rate peak [rev]", "blade", 2.5, 0.5,
            "Fig. 8: 'a linear increase ... until about two or three revolutions'", rate_peak_revolution,
            "rate_peak_rev"),
