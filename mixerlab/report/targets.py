@@ -105,7 +105,7 @@ def oscillation_ratio(analysis) -> float:
     oscillation visible in the centroid curves has the same frequency as that already seen in figure
     7(c)" (line 163). Not on their mean: the blade's two arms meet opposite quadrants together and
     neighbouring ones half a passage apart, so the mean cancels most of the line (on the mid runs its
-    amplitude is a tenth of each quadrant's; docs/GEOMETRY.md, "The blade's oscillation"). NaN
+    amplitude is 6-28 % of each quadrant's; docs/GEOMETRY.md, "The blade's oscillation"). NaN
     unless the line stands above white noise (false alarm under FALSE_ALARM)."""
     peak = _centroid_line(analysis)
     if peak is None or peak.false_alarm >= FALSE_ALARM:
