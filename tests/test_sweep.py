@@ -12,17 +12,19 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 import mixerlab.studies.sweep
 from mixerlab.cli import main
+from mixerlab.io import read_run
 from mixerlab.io.checkpoint import load_checkpoint
 from mixerlab.runner.status import run_is_complete
 from mixerlab.analysis.stats import mean_interval, t_quantile, welch_difference
 from mixerlab.report.measures import analyze_run
-from mixerlab.studies.sweep import Sweep, point_rows
+from mixerlab.studies.sweep import Sweep, job_wall_s, point_rows
 
 MIXED = "percent_mixed_at_13_rev.quadrants"
 DASK = Path(sys.executable).parent / "dask"
@@ -133,6 +135,18 @@ def test_a_killed_sweep_keeps_its_finished_jobs_and_leaves_no_run_behind(tmp_pat
     first, second = (json.loads((out / "runs" / f"seed-{i}.json").read_text()) for i in (1, 2))
     assert first["resumed_from_step"] == 0 and 0 < stopped_at == second["resumed_from_step"] < second["steps"]
     assert run_is_complete(out / "runs" / "seed-2.h5")
+    # the resumed job's wall time holds both processes' stepping (the run file's), and its start-up
+    stepping = read_run(out / "runs" / "seed-2.h5").observables["wall_s"]
+    assert second["wall_s"] > stepping[-1] > stepping[0] >= 0
+    assert second["particle_steps_per_s"] == pytest.approx(second["particles"] * second["steps"] / second["wall_s"])
+
+
+def test_a_jobs_wall_time_adds_the_stepping_its_run_file_holds_up_to_the_checkpoint_it_went_on_from():
+    frames = SimpleNamespace(steps=np.array([0, 100, 200, 300]), observables={"wall_s": np.array([0.5, 2.0, 3.0, 4.0])})
+    assert job_wall_s(frames, 200, 10.0) == 13.0   # went on from step 200, stepped 3 s before
+    assert job_wall_s(frames, 250, 10.0) == 13.0   # a checkpoint between frames: the frame before it
+    assert job_wall_s(frames, 0, 10.0) == 10.0     # started afresh
+    assert job_wall_s(SimpleNamespace(steps=frames.steps, observables={}), 200, 10.0) == 10.0  # no wall_s series
 
 
 @pytest.fixture

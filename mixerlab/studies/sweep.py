@@ -26,8 +26,11 @@ run again, except a guard stop when the sweep's guards have changed since (e.g. 
 "guards.max_overlap_fraction" = 0.2`): the guards do not shape the trajectory, so it goes on from
 its checkpoint, and the finished jobs stay as they are. An unfinished one (a killed sweep, a machine restart) continues from its checkpoint with
 `mixerlab run --resume`, else (no checkpoint, or one `--resume` refuses) starts again with --overwrite;
-resumed_from_step says where it went on from. wall_s is the whole last `mixerlab run` process (start-up
-and kernel compilation included), and particle_steps_per_s counts the steps that process made. With --scheduler, DIR and the preset must be at the same
+resumed_from_step says where it went on from. wall_s is the job's wall time: its last `mixerlab run`
+process's whole life (start-up and kernel compilation included) and, for a job that went on from a
+checkpoint, the stepping time its run file records up to that checkpoint (`job_wall_s`; the earlier
+processes' start-ups and any steps after their last checkpoint are not counted). particle_steps_per_s
+is the job's particles x steps over wall_s. With --scheduler, DIR and the preset must be at the same
 paths on the workers' machines.
 
 DIR/results.csv and .json: one row per job (settings, outcome, wall_s, particle_steps_per_s, the
@@ -144,6 +147,18 @@ def _checkpoint_step(run: Path) -> int | None:
         return None
 
 
+def job_wall_s(frames, resumed_from: int, process_s: float) -> float:
+    """A job's wall time [s]: process_s, its last process's, and the stepping time that the run file
+    (frames, io.read_run's) records at its frame of step resumed_from, the checkpoint that process
+    went on from (0 when it started afresh, or for a run file without a wall_s series)."""
+    from mixerlab.runner.status import WALL
+
+    wall = frames.observables.get(WALL)
+    kept = [k for k, step in enumerate(frames.steps) if step <= resumed_from] if resumed_from > 0 else []
+    before = float(wall[kept[-1]]) if wall is not None and kept and math.isfinite(wall[kept[-1]]) else 0.0
+    return before + process_s
+
+
 def run_job(job: Job) -> dict:
     """Run one job (on a Dask worker): `mixerlab run` in a fresh process (continuing an unfinished run
     from its checkpoint), then report.analyze_run. Writes the record beside the run file when the job
@@ -173,8 +188,9 @@ def run_job(job: Job) -> dict:
         if outcome in FINISHED:
             frames = read_run(run)
             steps = int(frames.steps[-1])
-            record |= {"particles": frames.n_particles, "steps": steps,
-                       "particle_steps_per_s": frames.n_particles * (steps - resumed_from) / wall}
+            wall = job_wall_s(frames, resumed_from, wall)
+            record |= {"wall_s": wall, "particles": frames.n_particles, "steps": steps,
+                       "particle_steps_per_s": frames.n_particles * steps / wall}
         if outcome == "ok":
             measures = flatten(analyze_run(run).summary())
             record |= {k: v for k, v in measures.items() if k not in record}
