@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from mixerlab.analysis import as_impeller_multiple, dominant_frequency
+from mixerlab.analysis.signals import spectral_peaks
 
 
 def blade_ripple(t, rng, noise=0.01):
@@ -73,3 +74,16 @@ def test_several_series_pool_their_power_and_their_false_alarm_is_still_uniform(
                        for _ in range(400)])
     for p in (0.05, 0.2, 0.5):
         assert abs(np.mean(alarms <= p) - p) < 3 * np.sqrt(p * (1 - p) / 400)
+
+
+def test_spectral_peaks_give_two_lines_and_their_power_ratio():
+    """Two lines, 0.5 at 2.5 Hz and 0.3 at 3.3 Hz (6.4 bins apart over 8 s): both, the second at
+    (0.3 / 0.5)^2 = 0.36 of the first's power; one line alone: its Hann window's first sidelobe
+    (-31.5 dB, 0.0007) is the next peak."""
+    t = np.arange(0.0, 8.0, 1 / 20)
+    two = 0.5 * np.sin(2 * np.pi * 2.5 * t) + 0.3 * np.sin(2 * np.pi * 3.3 * t + 1.0)
+    (f1, p1), (f2, p2) = spectral_peaks(t, two, fmin=0.8)
+    assert (f1, p1) == (pytest.approx(2.5, abs=0.01), 1.0)
+    assert f2 == pytest.approx(3.3, abs=0.01) and p2 == pytest.approx(0.36, rel=0.05)
+    (f1, _), (_, sidelobe) = spectral_peaks(t, np.sin(2 * np.pi * 2.5 * t), fmin=0.8)
+    assert f1 == pytest.approx(2.5, abs=0.005) and sidelobe < 1e-3

@@ -88,6 +88,21 @@ def test_the_oscillation_is_read_on_each_quadrants_centroid_not_on_their_mean():
     assert mean.amplitude < 0.1 * targets.line(a, a.centroid_radius_d).amplitude
 
 
+def test_the_next_line_of_the_quadrants_curves_and_its_power():
+    """The fixture's quadrants carry one line (2.5 Hz) in noise: the next peak is weak. With a second
+    line of 0.3 beside its 0.5, at 3.0 Hz, in the same antiphase pairs: 1.8 times the rotation rate.
+    Less their running mean over one revolution (0.6 s), a line of f keeps 1 - sinc(0.6 f) of itself:
+    1.212 at 2.5 Hz, 1.104 at 3.0 Hz, so the second has (0.3 x 1.104 / (0.5 x 1.212))^2 = 0.299 of the
+    first's power (the noise moves it by a few %)."""
+    a = analysis()
+    assert targets.next_line(a)[1] < 0.1
+    phase = np.pi * np.arange(4)
+    a.centroid_radius_d = a.centroid_radius_d + 0.3 * np.sin(2 * np.pi * 3.0 * a.t[:, None] + phase)
+    ratio, power = targets.next_line(a)
+    assert ratio == pytest.approx(1.8, abs=0.02) and power == pytest.approx(0.299, rel=0.1)
+    assert targets.oscillation_ratio(a) == pytest.approx(1.5, rel=0.02)  # the stronger line still leads
+
+
 def test_a_centroid_without_a_line_has_no_oscillation():
     """Noise alone on the centroid is no oscillation of the paper's: the target is left unmeasured, and
     the mixing rate is smoothed over RATE_SMOOTHING_REV in its place."""

@@ -46,27 +46,50 @@ def dominant_frequency(
     high. Noise redder than white over the band makes it optimistic, and so does
     noise that the k series share.
     """
+    bin_hz, magnitude, allowed, k_rows = _pooled(t, y, fmin, detrend_degree, pad_factor)
+    k = int(np.argmax(np.where(allowed, magnitude, -np.inf)))
+    peak_bin, peak_mag = _refined(magnitude, allowed, k)
+    height = _peak_over_median(magnitude[None, allowed])[0]
+    n = len(t)
+    noise = _noise_heights(n, k_rows, detrend_degree, pad_factor * n, int(np.argmax(allowed)))
+    false_alarm = (noise.size - np.searchsorted(noise, height) + 1) / (SURROGATES + 1)
+    return Peak(peak_bin * bin_hz, 2.0 * peak_mag / np.hanning(n).sum(), float(false_alarm))
+
+
+def spectral_peaks(t: np.ndarray, y: np.ndarray, fmin: float | None = None, count: int = 2,
+                   detrend_degree: int = 3, pad_factor: int = 8) -> list[tuple[float, float]]:
+    """The `count` highest local maxima of dominant_frequency's spectrum above fmin, highest first:
+    (frequency [Hz], power over the highest's). A series whose line is split in two, or that holds two
+    lines, shows both; one line alone shows its window's sidelobes (under 0.001)."""
+    bin_hz, magnitude, allowed, _ = _pooled(t, y, fmin, detrend_degree, pad_factor)
+    inner = np.flatnonzero(allowed[1:-1] & (magnitude[1:-1] > magnitude[:-2]) & (magnitude[1:-1] >= magnitude[2:])) + 1
+    tops = sorted((_refined(magnitude, allowed, int(k)) for k in inner), key=lambda p: -p[1])[:count]
+    return [(b * bin_hz, (m / tops[0][1]) ** 2) for b, m in tops]
+
+
+def _pooled(t, y, fmin, detrend_degree, pad_factor) -> tuple[float, np.ndarray, np.ndarray, int]:
+    """(the padded spectrum's bin width [Hz], the rms magnitude over the series, the bins above fmin,
+    the number of series) of y(t) after dominant_frequency's steps."""
     t = np.asarray(t, dtype=float)
     rows = np.atleast_2d(np.asarray(y, dtype=float))
     n = t.size
     tu = np.linspace(t[0], t[-1], n)
     dt = tu[1] - tu[0]
     n_fft = pad_factor * n
-    freqs = np.fft.rfftfreq(n_fft, dt)
-    allowed = freqs > (0.0 if fmin is None else fmin)
+    allowed = np.fft.rfftfreq(n_fft, dt) > (0.0 if fmin is None else fmin)
     resampled = np.array([np.interp(tu, t, row) for row in rows])
     magnitude = np.sqrt(np.mean(np.abs(_spectrum(resampled, detrend_degree, n_fft)) ** 2, axis=0))
+    return 1.0 / (n_fft * dt), magnitude, allowed, len(rows)
 
-    k = int(np.argmax(np.where(allowed, magnitude, -np.inf)))
-    peak_bin, peak_mag = float(k), magnitude[k]
+
+def _refined(magnitude: np.ndarray, allowed: np.ndarray, k: int) -> tuple[float, float]:
+    """(bin, magnitude) of the peak at bin k, refined by a parabola through the log magnitudes of
+    the three bins around it."""
     if 0 < k < magnitude.size - 1 and allowed[k - 1]:
         a, b, c = np.log(magnitude[k - 1 : k + 2])
         delta = 0.5 * (a - c) / (a - 2.0 * b + c)
-        peak_bin, peak_mag = k + delta, np.exp(b - 0.25 * (a - c) * delta)
-    height = _peak_over_median(magnitude[None, allowed])[0]
-    noise = _noise_heights(n, len(rows), detrend_degree, n_fft, int(np.argmax(allowed)))
-    false_alarm = (noise.size - np.searchsorted(noise, height) + 1) / (SURROGATES + 1)
-    return Peak(peak_bin / (n_fft * dt), 2.0 * peak_mag / np.hanning(n).sum(), float(false_alarm))
+        return k + delta, float(np.exp(b - 0.25 * (a - c) * delta))
+    return float(k), float(magnitude[k])
 
 
 def _spectrum(rows: np.ndarray, detrend_degree: int, n_fft: int) -> np.ndarray:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mixerlab.analysis.signals import Peak, dominant_frequency, ripple
+from mixerlab.analysis.signals import Peak, dominant_frequency, ripple, spectral_peaks
 
 MISSED = 3.0                       # a distance past this counts as this much in the score
 OSCILLATION_REV = 6.0              # the CoV's oscillation is read over the first 6 rev after the recolour
@@ -80,18 +80,41 @@ def line(analysis, y, until_rev: float = math.inf) -> Peak | None:
     k values a frame, (frames, k): their powers averaged), up to until_rev revolutions: y less its
     running mean over one revolution (which keeps the blade's passage), peaks under half the rotation
     rate ignored. None where the record is too short."""
-    f_imp = abs(analysis.rpm) / 60.0
+    ripples = _ripples(analysis, y, until_rev)
+    return None if ripples is None else dominant_frequency(*ripples, fmin=0.5 * _rotation_hz(analysis))
+
+
+def _rotation_hz(analysis) -> float:
+    return abs(analysis.rpm) / 60.0
+
+
+def _ripples(analysis, y, until_rev: float = math.inf) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t [s], each series less its running mean over one revolution) for line; None where the record
+    is too short. A series with a gap (a quadrant without a centroid) is left out."""
+    f_imp = _rotation_hz(analysis)
     keep = np.asarray(analysis.revolutions) <= until_rev
     if f_imp == 0 or keep.sum() < 16:
         return None
     columns = np.asarray(y, dtype=float)[keep].reshape(int(keep.sum()), -1).T
-    columns = columns[np.isfinite(columns).all(axis=1)]  # a quadrant with no centroid (empty) is left out
+    columns = columns[np.isfinite(columns).all(axis=1)]
     if len(columns) == 0:
         return None
     t = np.asarray(analysis.t)[keep]
     residuals = [ripple(t, column, 1.0 / f_imp) for column in columns]
     t = residuals[0][0]
-    return dominant_frequency(t, np.array([r for _, r in residuals]), fmin=0.5 * f_imp) if len(t) >= 16 else None
+    return (t, np.array([r for _, r in residuals])) if len(t) >= 16 else None
+
+
+def next_line(analysis) -> tuple[float, float]:
+    """The quadrant curves' second spectral peak (analysis.signals.spectral_peaks, over the same
+    ripples as oscillation_ratio's): (its frequency over the rotation rate, its power over the
+    highest's); NaNs where the record is too short."""
+    ripples = _ripples(analysis, analysis.centroid_radius_d)
+    if ripples is None:
+        return math.nan, math.nan
+    f_imp = _rotation_hz(analysis)
+    peaks = spectral_peaks(*ripples, fmin=0.5 * f_imp)
+    return (peaks[1][0] / f_imp, peaks[1][1]) if len(peaks) > 1 else (math.nan, math.nan)
 
 
 def _centroid_line(analysis) -> Peak | None:
@@ -110,7 +133,7 @@ def oscillation_ratio(analysis) -> float:
     peak = _centroid_line(analysis)
     if peak is None or peak.false_alarm >= FALSE_ALARM:
         return math.nan
-    return peak.hz / (abs(analysis.rpm) / 60.0)
+    return peak.hz / _rotation_hz(analysis)
 
 
 def oscillation_false_alarm(analysis) -> float:
@@ -124,7 +147,7 @@ def cov_oscillation(analysis) -> tuple[float, float]:
     OSCILLATION_REV revolutions, while the bed is still mixing: the paper sees it "superimposed on the
     mixing measures" (line 151), and once a bed is mixed the CoV's spectrum is noise."""
     peak = line(analysis, analysis.series["quadrants"].cov, OSCILLATION_REV)
-    return (peak.hz / (abs(analysis.rpm) / 60.0), peak.false_alarm) if peak else (math.nan, math.nan)
+    return (peak.hz / _rotation_hz(analysis), peak.false_alarm) if peak else (math.nan, math.nan)
 
 
 def _core(analysis) -> tuple[np.ndarray, np.ndarray]:
