@@ -17,7 +17,6 @@ import numpy as np
 from mixerlab.analysis import (
     angular_velocity_profile,
     as_impeller_multiple,
-    centroid_radius_in_diameters,
     centroids,
     core_layer_profile,
     exponential_mixing_constant,
@@ -245,8 +244,9 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
     states = {c: [mixing_state(run.positions[k].astype(np.float64), labels[c], cell, COLOUR_CLASSES, min_count,
                                n_shuffles, seed, regions) for k in frames] for c in PAPER_COLOURINGS}
     series = {c: _series(st, t, rpm) for c, st in states.items()}
-    centroid = np.array([centroid_radius_in_diameters(run.positions[k].astype(np.float64), labels["quadrants"],
-                                                      COLOUR_CLASSES, diameter) for k in frames])
+    xy = np.array([centroids(run.positions[k].astype(np.float64), labels["quadrants"], COLOUR_CLASSES)[:, :2]
+                   for k in frames])  # (frames, 4, 2) [m]: each quadrant's centroid, read once a frame
+    centroid = np.hypot(xy[..., 0], xy[..., 1]) / diameter
     window = [k for k in frames if run.times[k] >= run.times[-1] - omega_window_s]
     r_bins, omega, counts = angular_velocity_profile([run.positions[k].astype(np.float64) for k in window],
                                                      [run.velocities[k].astype(np.float64) for k in window], R)
@@ -255,8 +255,6 @@ def analyze_run(path, cell_diameters: float = 3.5, min_count: int = 10, n_shuffl
                            knight_omega(R, float(params.get("gravity_m_s2", 9.81))))
     analysis.core_layers, analysis.first_layer = _core_layers(run, frames, window, R, diameter)
     analysis.oscillation = _oscillations(analysis)
-    xy = np.array([centroids(run.positions[k].astype(np.float64), labels["quadrants"], COLOUR_CLASSES)[:, :2]
-                   for k in frames])
     analysis.centroid_angle = np.unwrap(np.arctan2(xy[..., 1], xy[..., 0]), axis=0)
     config = Config.from_dict(params)
     analysis.end_s, analysis.protocol_end_s = float(run.times[-1]), duration_s(config)
