@@ -33,7 +33,7 @@ def analysis(impeller="blade", **over):
     base = dict(impeller=impeller, revolutions=rev, t=t, series=series, centroid_radius_d=centroid, diameter_m=d,
                 shell_radius_m=R, rpm=100.0, oscillation={"quadrant_cov": (2.5, 0.01)}, omega_r=r, omega=omega,
                 knight_omega=omega_d, percent_mixed_at=lambda c: {"quadrants": 90.0, "annuli": 70.0}[c],
-                blade_surface=None, bulk_omega_ratio=0.25, centroid_omega_ratio=0.2)
+                blade_surface=None, bulk_omega_ratio=0.25, centroid_omega_ratio=0.2, centroid_angle=None)
     if impeller == "blade":  # a surface 20 mm high with a heap 8 mm higher over the 30 deg ahead of each arm
         angle = np.arange(-87.5, 90.0, 5.0)
         base["blade_surface"] = (angle, 0.020 + 0.008 * ((angle > 0) & (angle < 30)))
@@ -139,3 +139,28 @@ def test_the_rates_top_runs_from_its_rise_to_its_fall():
     start, end = targets.rate_top(a)
     assert start == pytest.approx(0.8, abs=0.1)
     assert end == pytest.approx(2.8 + 4 * np.log(1.25), abs=0.25)
+
+
+def test_the_line_is_read_third_by_third_where_the_colour_masses_turn_at_different_rates():
+    """The quadrant centroids turn at 0.125, 0.05 and 0.175 of the blade over the thirds of the run
+    stage, and each carries the two-armed blade's passage of it, 2 (1 - that) = 1.75, 1.90 and 1.65
+    times the rotation rate, in antiphase pairs, with noise. Each third reads its own line (its bins
+    are 0.29 apart; the parabola places it within 0.03) and its own turning rate. The spectrum of the
+    whole run stage reads a blend of them (1.85 here) with a second line beside it (0.14 of its power;
+    the fixture's one steady line leaves 0.002), as the 6.5 and 7.5 mm blades' spectra do."""
+    a = analysis()
+    rev, f = a.revolutions, 100.0 / 60.0
+    third = np.minimum((3 * rev / rev[-1]).astype(int), 2)
+    turning = np.array([0.125, 0.05, 0.175])[third]
+    ratio = 2 * (1 - turning)
+    phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(ratio[1:] * np.diff(rev))])  # continuous through each change
+    noise = 0.1 * np.random.default_rng(2).standard_normal((rev.size, 4))
+    a.centroid_radius_d = 20.0 + 0.5 * np.sin(phase[:, None] + np.pi * np.arange(4)) + noise
+    angle = 2 * np.pi * np.concatenate([[0.0], np.cumsum(turning[1:] * np.diff(rev))])
+    a.centroid_angle = angle[:, None] + 0.5 * np.pi * np.arange(4)
+    thirds = targets.lines_by_third(a)
+    assert [r for r, _ in thirds] == pytest.approx([1.75, 1.90, 1.65], abs=0.03)
+    assert [w for _, w in thirds] == pytest.approx([0.125, 0.05, 0.175], abs=0.005)
+    assert 1.65 < targets.oscillation_ratio(a) < 1.90 and targets.next_line(a)[1] > 0.05
+    a.centroid_angle = None
+    assert all(math.isnan(w) for _, w in targets.lines_by_third(a))

@@ -9,6 +9,7 @@ from .kinematics import (
     centroids,
     core_layer_profile,
     knight_omega,
+    turning_rate,
 )
 from .labels import annulus_labels, layer_labels, quadrant_labels
 from .mixing import (
@@ -43,4 +44,5 @@ __all__ = [
     "rate_per_revolution",
     "rpm_to_rad_s",
     "segregated_cov",
+    "turning_rate",
 ]

@@ -2,6 +2,7 @@
 rigid-body estimate of Knight et al. (2001)."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,6 +24,15 @@ def centroid_radius_in_diameters(x: np.ndarray, labels: np.ndarray, n_classes: i
     """(n_classes,) distance of each class centroid from the mixer axis, in particle diameters."""
     c = centroids(x, labels, n_classes)
     return np.hypot(c[:, 0], c[:, 1]) / diameter
+
+
+def turning_rate(t: np.ndarray, azimuth: np.ndarray) -> float:
+    """The mean turning rate [rad/s] of k unwrapped azimuths [rad] sampled at t [s], (frames, k): each
+    one's least-squares slope, averaged over those without a gap (NaN if none has one)."""
+    t = np.asarray(t, dtype=float)
+    columns = np.asarray(azimuth, dtype=float).reshape(t.size, -1).T
+    slopes = [np.polyfit(t, a, 1)[0] for a in columns if np.isfinite(a).all()]
+    return float(np.mean(slopes)) if slopes and t.size > 1 else math.nan
 
 
 def _pooled(a: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:

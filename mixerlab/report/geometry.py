@@ -48,6 +48,10 @@ MEASURES = (  # (key in a record, label, unit)
     ("oscillation_cov_false_alarm", "its false alarm", ""),
     ("bulk_omega_ratio", "bulk omega / impeller omega, last 4 s", ""),
     ("centroid_omega_ratio", "quadrant centroids' omega / impeller omega, run stage", ""),
+    *((f"oscillation_third_{i}", f"the quadrants' centroid lines / rotation rate, {name} third of the run stage", "")
+      for i, name in enumerate(("first", "second", "last"), 1)),
+    *((f"centroid_omega_third_{i}", f"quadrant centroids' omega / impeller omega, {name} third", "")
+      for i, name in enumerate(("first", "second", "last"), 1)),
     ("rate_peak_rev", "quadrant rate peak", "rev"),
     ("rate_top_from_rev", "quadrant rate within 80 % of its peak from", "rev"),
     ("rate_top_until_rev", "... until", "rev"),
@@ -64,7 +68,8 @@ REFERENCE = "reference"
 def measure(path: Path) -> dict:
     """One run's numbers for the study: both CoV regions, and the targets of its impeller under their keys."""
     from mixerlab.report.measures import analyze_run, heap_rise_m
-    from mixerlab.report.targets import TARGETS, cov_oscillation, next_line, oscillation_false_alarm, rate_top
+    from mixerlab.report.targets import (TARGETS, cov_oscillation, next_line, oscillation_false_alarm, rate_top,
+                                         lines_by_third)
 
     cells = analyze_run(path)
     centred = analyze_run(path, regions="centred")
@@ -72,6 +77,7 @@ def measure(path: Path) -> dict:
     cov_ratio, cov_false_alarm = cov_oscillation(cells)
     top_from, top_until = rate_top(cells)
     next_ratio, next_power = next_line(cells)
+    thirds = lines_by_third(cells)
     return {
         "impeller": cells.impeller,
         **{t.key: math.nan for t in TARGETS},
@@ -85,6 +91,8 @@ def measure(path: Path) -> dict:
         "oscillation_next_ratio": next_ratio, "oscillation_next_power": next_power,
         "oscillation_ratio": cov_ratio, "oscillation_cov_false_alarm": cov_false_alarm,
         "bulk_omega_ratio": cells.bulk_omega_ratio, "centroid_omega_ratio": cells.centroid_omega_ratio,
+        **{f"oscillation_third_{i}": ratio for i, (ratio, _) in enumerate(thirds, 1)},
+        **{f"centroid_omega_third_{i}": turning for i, (_, turning) in enumerate(thirds, 1)},
         "rate_top_from_rev": top_from, "rate_top_until_rev": top_until,
         "heap_mm": 1e3 * heap_rise_m(cells),
         "settled_bed_depth_m": summary["settled_bed_depth_m"], "max_overlap_fraction": summary["max_overlap_fraction"],

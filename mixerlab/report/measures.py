@@ -24,6 +24,7 @@ from mixerlab.analysis import (
     mixing_rate,
     mixing_state,
     rate_per_revolution,
+    turning_rate,
 )
 from mixerlab.analysis.signals import Peak
 from mixerlab.settings.config import Config
@@ -209,10 +210,9 @@ class RunAnalysis:
         each one's unwrapped azimuth over the run stage (least squares), averaged over the four. A
         blade of `arms` arms passes a centroid arms x (1 - this) times a revolution (NaN without one)."""
         spin = rpm_to_rad_s(self.rpm)
-        if self.centroid_angle is None or not spin or len(self.t) < 2:
+        if self.centroid_angle is None or not spin:
             return math.nan
-        turning = [np.polyfit(self.t, a, 1)[0] for a in self.centroid_angle.T if np.isfinite(a).all()]
-        return float(np.mean(turning) / spin) if turning else math.nan
+        return turning_rate(self.t, self.centroid_angle) / spin
 
     def centroid_half_revolutions(self) -> float:
         """Revolutions after the recolour until the quadrants' mean centroid radius first falls to half

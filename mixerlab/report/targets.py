@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixerlab.analysis.kinematics import turning_rate
 from mixerlab.analysis.signals import Peak, dominant_frequency, ripple, spectral_peaks
 
 MISSED = 3.0                       # a distance past this counts as this much in the score
@@ -75,12 +76,12 @@ def centroid_plateau(analysis) -> float:
     return float(np.mean(mean_d) * analysis.diameter_m / analysis.shell_radius_m)
 
 
-def line(analysis, y, until_rev: float = math.inf) -> Peak | None:
+def line(analysis, y, until_rev: float = math.inf, from_rev: float = 0.0) -> Peak | None:
     """The dominant oscillation (analysis.signals.Peak) of y, a value a frame from the recolour on (or
-    k values a frame, (frames, k): their powers averaged), up to until_rev revolutions: y less its
-    running mean over one revolution (which keeps the blade's passage), peaks under half the rotation
-    rate ignored. None where the record is too short."""
-    ripples = _ripples(analysis, y, until_rev)
+    k values a frame, (frames, k): their powers averaged), from from_rev up to until_rev revolutions: y
+    less its running mean over one revolution (which keeps the blade's passage), peaks under half the
+    rotation rate ignored. None where the record is too short."""
+    ripples = _ripples(analysis, y, until_rev, from_rev)
     return None if ripples is None else dominant_frequency(*ripples, fmin=0.5 * _rotation_hz(analysis))
 
 
@@ -88,11 +89,13 @@ def _rotation_hz(analysis) -> float:
     return abs(analysis.rpm) / 60.0
 
 
-def _ripples(analysis, y, until_rev: float = math.inf) -> tuple[np.ndarray, np.ndarray] | None:
+def _ripples(analysis, y, until_rev: float = math.inf, from_rev: float = 0.0
+             ) -> tuple[np.ndarray, np.ndarray] | None:
     """(t [s], each series less its running mean over one revolution) for line; None where the record
     is too short. A series with a gap (a quadrant without a centroid) is left out."""
     f_imp = _rotation_hz(analysis)
-    keep = np.asarray(analysis.revolutions) <= until_rev
+    rev = np.asarray(analysis.revolutions)
+    keep = (rev >= from_rev) & (rev <= until_rev)
     if f_imp == 0 or keep.sum() < 16:
         return None
     columns = np.asarray(y, dtype=float)[keep].reshape(int(keep.sum()), -1).T
@@ -115,6 +118,29 @@ def next_line(analysis) -> tuple[float, float]:
     f_imp = _rotation_hz(analysis)
     peaks = spectral_peaks(*ripples, fmin=0.5 * f_imp)
     return (peaks[1][0] / f_imp, peaks[1][1]) if len(peaks) > 1 else (math.nan, math.nan)
+
+
+def lines_by_third(analysis) -> list[tuple[float, float]]:
+    """The oscillation third by third: for each third of the run stage (in revolutions), (the
+    quadrants' centroid line over the rotation rate, NaN unless it stands above
+    white noise; the quadrant centroids' omega over the impeller's over that span). A blade of two arms
+    passes a colour mass 2 (1 - its omega) times a revolution, and the colour masses turn at different
+    rates as they mix (on the mid runs slowest over the middle third), so the line drifts over the run
+    and a spectrum of the whole run stage can show it as two (docs/GEOMETRY.md, "What the two lines
+    are"). A third of 13.3 rev, less the running mean's revolution, is 3.4 rev: its spectrum's bins
+    are 0.29 of the rotation rate apart, and dominant_frequency's parabola places the peak between them."""
+    rev, f_imp = np.asarray(analysis.revolutions), _rotation_hz(analysis)
+    edges = np.linspace(0.0, float(rev[-1]), 4)
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        peak = line(analysis, analysis.centroid_radius_d, hi, lo)
+        ratio = peak.hz / f_imp if peak is not None and peak.false_alarm < FALSE_ALARM else math.nan
+        inside = (rev >= lo) & (rev <= hi)
+        turning = math.nan
+        if analysis.centroid_angle is not None and f_imp:
+            turning = turning_rate(np.asarray(analysis.t)[inside], analysis.centroid_angle[inside]) / (2 * math.pi * f_imp)
+        out.append((ratio, turning))
+    return out
 
 
 def _centroid_line(analysis) -> Peak | None:
