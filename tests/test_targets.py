@@ -164,3 +164,14 @@ def test_the_line_is_read_third_by_third_where_the_colour_masses_turn_at_differe
     assert 1.65 < targets.oscillation_ratio(a) < 1.90 and targets.next_line(a)[1] > 0.05
     a.centroid_angle = None
     assert all(math.isnan(w) for _, w in targets.lines_by_third(a))
+
+
+def test_each_quadrants_line_is_judged_alone_as_well():
+    """The fixture's four curves each carry the line well above their noise (0.5 against 0.1), so each
+    alone stands above white noise; with one curve's line gone, that curve's false alarm is the
+    largest, and it is what noise alone gives."""
+    a = analysis()
+    assert targets.quadrant_false_alarm(a) < targets.FALSE_ALARM
+    a.centroid_radius_d[:, 2] = 20.0 + np.random.default_rng(3).standard_normal(a.revolutions.size)
+    assert targets.quadrant_false_alarm(a) > 0.05
+    assert targets.oscillation_false_alarm(a) < targets.FALSE_ALARM  # the three other curves carry the pooled line

@@ -42,6 +42,7 @@ MEASURES = (  # (key in a record, label, unit)
     ("annuli_13_centred", "annuli % at 13 rev, centred regions", "%"),
     ("oscillation_centroid_ratio", "oscillation / rotation rate: the quadrants' centroid lines, run stage", ""),
     ("oscillation_centroid_false_alarm", "its false alarm", ""),
+    ("oscillation_quadrant_false_alarm", "the largest false alarm of a quadrant's line alone", ""),
     ("oscillation_next_ratio", "the quadrants' centroid lines: the next peak / rotation rate", ""),
     ("oscillation_next_power", "its power over the highest's", ""),
     ("oscillation_ratio", "CoV oscillation / rotation rate, first 6 rev", ""),
@@ -68,8 +69,8 @@ REFERENCE = "reference"
 def measure(path: Path) -> dict:
     """One run's numbers for the study: both CoV regions, and the targets of its impeller under their keys."""
     from mixerlab.report.measures import analyze_run, heap_rise_m
-    from mixerlab.report.targets import (TARGETS, cov_oscillation, next_line, oscillation_false_alarm, rate_top,
-                                         lines_by_third)
+    from mixerlab.report.targets import (TARGETS, cov_oscillation, lines_by_third, next_line,
+                                         oscillation_false_alarm, quadrant_false_alarm, rate_top)
 
     cells = analyze_run(path)
     centred = analyze_run(path, regions="centred")
@@ -88,6 +89,7 @@ def measure(path: Path) -> dict:
         "quadrants_13_centred": centred.percent_mixed_at("quadrants"),
         "annuli_13_centred": centred.percent_mixed_at("annuli"),
         "oscillation_centroid_false_alarm": oscillation_false_alarm(cells),
+        "oscillation_quadrant_false_alarm": quadrant_false_alarm(cells),
         "oscillation_next_ratio": next_ratio, "oscillation_next_power": next_power,
         "oscillation_ratio": cov_ratio, "oscillation_cov_false_alarm": cov_false_alarm,
         "bulk_omega_ratio": cells.bulk_omega_ratio, "centroid_omega_ratio": cells.centroid_omega_ratio,

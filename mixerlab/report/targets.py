@@ -168,6 +168,16 @@ def oscillation_false_alarm(analysis) -> float:
     return peak.false_alarm if peak else math.nan
 
 
+def quadrant_false_alarm(analysis) -> float:
+    """The largest of the four quadrants' false alarms, each curve's line read alone (NaN where the
+    record is too short). oscillation_false_alarm judges the pooled spectrum against independent
+    white-noise series; the quadrants' curves are not independent (their increments correlate), so
+    this says whether each line stands above noise without that assumption."""
+    columns = np.asarray(analysis.centroid_radius_d, dtype=float).reshape(len(analysis.t), -1).T
+    peaks = [line(analysis, column) for column in columns if np.isfinite(column).all()]
+    return max((p.false_alarm for p in peaks if p is not None), default=math.nan)
+
+
 def cov_oscillation(analysis) -> tuple[float, float]:
     """The quadrant CoV's dominant oscillation over the rotation rate and its false alarm, over the first
     OSCILLATION_REV revolutions, while the bed is still mixing: the paper sees it "superimposed on the
