@@ -30,9 +30,11 @@ def turning_rate(t: np.ndarray, azimuth: np.ndarray) -> float:
     """The mean turning rate [rad/s] of k unwrapped azimuths [rad] sampled at t [s], (frames, k): each
     one's least-squares slope, averaged over those without a gap (NaN if none has one)."""
     t = np.asarray(t, dtype=float)
+    if t.size < 2:
+        return math.nan
     columns = np.asarray(azimuth, dtype=float).reshape(t.size, -1).T
     slopes = [np.polyfit(t, a, 1)[0] for a in columns if np.isfinite(a).all()]
-    return float(np.mean(slopes)) if slopes and t.size > 1 else math.nan
+    return float(np.mean(slopes)) if slopes else math.nan
 
 
 def _pooled(a: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:

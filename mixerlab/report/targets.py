@@ -133,8 +133,7 @@ def lines_by_third(analysis) -> list[tuple[float, float]]:
     edges = np.linspace(0.0, float(rev[-1]), 4)
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
-        peak = line(analysis, analysis.centroid_radius_d, hi, lo)
-        ratio = peak.hz / f_imp if peak is not None and peak.false_alarm < FALSE_ALARM else math.nan
+        ratio = _counted_ratio(analysis, line(analysis, analysis.centroid_radius_d, hi, lo))
         inside = (rev >= lo) & (rev <= hi)
         turning = math.nan
         if analysis.centroid_angle is not None and f_imp:
@@ -156,7 +155,12 @@ def oscillation_ratio(analysis) -> float:
     neighbouring ones half a passage apart, so the mean cancels most of the line (on the mid runs its
     amplitude is 6-28 % of each quadrant's; docs/GEOMETRY.md, "The blade's oscillation"). NaN
     unless the line stands above white noise (false alarm under FALSE_ALARM)."""
-    peak = _centroid_line(analysis)
+    return _counted_ratio(analysis, _centroid_line(analysis))
+
+
+def _counted_ratio(analysis, peak: Peak | None) -> float:
+    """A line's frequency over the rotation rate, NaN unless it stands above white noise (false alarm
+    under FALSE_ALARM)."""
     if peak is None or peak.false_alarm >= FALSE_ALARM:
         return math.nan
     return peak.hz / _rotation_hz(analysis)
@@ -174,7 +178,7 @@ def quadrant_false_alarm(analysis) -> float:
     white-noise series; the quadrants' curves are not independent (their increments correlate), so
     this says whether each line stands above noise without that assumption."""
     columns = np.asarray(analysis.centroid_radius_d, dtype=float).reshape(len(analysis.t), -1).T
-    peaks = [line(analysis, column) for column in columns if np.isfinite(column).all()]
+    peaks = [line(analysis, column) for column in columns]  # a curve with a gap gives None
     return max((p.false_alarm for p in peaks if p is not None), default=math.nan)
 
 
